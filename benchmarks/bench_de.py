@@ -30,6 +30,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from csc_analysis.model import p1_kernel
 from csc_analysis.model.convergence import gain_independent_rate_floor
 from csc_analysis.model.design import P1Problem
 from csc_analysis.optimize import IMPROVED, solve_p1, solve_p1_batch
@@ -38,50 +39,73 @@ from csc_analysis.optimize.p1 import _results
 from csc_analysis.scenario import DESettings, table2
 
 
-def _summary(name, results, wall=None):
-    t = np.median([r.seconds for r in results])
+def _summary(name, results, walls=None):
+    t = np.median(walls if walls is not None else [r.seconds for r in results])
     feas = np.mean([r.feasible for r in results])
     costs = [r.cost for r in results if r.feasible]
     cost = np.median(costs) if costs else float("nan")
     gens = np.median([r.generations for r in results])
     evals = np.median([r.evaluations for r in results])
-    print(f"  {name:<28} time {t * 1e3:9.2f} ms  cost {cost:14.8g}  feasible {feas:5.0%}  "
-          f"generations {gens:6.0f}  evaluations {evals:7.0f}")
+    print(f"  {name:<44} time {t * 1e3:9.2f} ms  cost {cost:14.8g}  feasible {feas:5.0%}  "
+          f"generations {gens:6.0f}  evaluations {evals:7.0f}", flush=True)
     return t, cost, feas
 
 
-def _scipy_plain(prob, settings, seed):
-    """scipy's DE in its default, non-vectorised use (one call per point)."""
-    t0 = time.perf_counter()
-    z, meta = solve_scipy(prob, settings, [seed], None, vectorized=False)
-    return _results(prob, z, meta, [seed], time.perf_counter() - t0, "scipy-plain", None)[0]
+def _timed(fn, seeds):
+    """Results and wall times of ``fn(seed)`` (the whole call: packing the problem, the
+    search, the polish and the re-evaluation of the output with the NumPy model)."""
+    res, walls = [], []
+    for s in seeds:
+        t0 = time.perf_counter()
+        res.append(fn(s))
+        walls.append(time.perf_counter() - t0)
+    return res, walls
+
+
+def _scipy(prob, settings, vectorized, compiled):
+    """scipy's DE on P1; ``compiled`` selects the compiled scorer, else the NumPy model."""
+    data = p1_kernel.pack(prob) if compiled else None
+
+    def run(seed):
+        t0 = time.perf_counter()
+        z, meta = solve_scipy(prob, settings, [seed], None, vectorized=vectorized, data=data)
+        return _results(prob, z, meta, [seed], time.perf_counter() - t0, "scipy", None)[0]
+
+    return run
 
 
 def part_single(n_seeds: int) -> None:
     prob = P1Problem.from_scenario(table2())
-    seeds = range(n_seeds)
+    seeds = list(range(n_seeds))
     base = DESettings()
-    for label, settings, nostop in (("Table II settings (own stop rules)", base, False),
-                                    ("all 1000 generations (stop rules off)", base, True)):
-        print(f"single solve at Table II, {n_seeds} seeds, {label}")
+    nostop = replace(base, patience=10**9, tol=1e-300)
+    for opt in ("paper", "improved", "scipy"):  # compile (Numba) before timing
+        solve_p1(prob, optimizer=opt, settings=replace(base, max_generations=3))
+    for label, st in (("Table II settings (own stop rules)", base),
+                      ("all 1000 generations (stop rules off)", nostop)):
+        print(f"single solve at Table II, {n_seeds} seeds, {label}; wall time of the call")
         rows = {}
-        for opt in ("paper", "improved", "scipy"):
-            st = settings
-            options = None
-            if nostop:
-                st = replace(settings, patience=10**9, tol=1e-300)
-            if opt == "improved" and nostop:
-                options = IMPROVED
-            res = [solve_p1(prob, optimizer=opt, settings=st, seed=s, options=options)
-                   for s in seeds]
-            rows[opt] = _summary(opt, res)
-        st = replace(settings, patience=10**9, tol=1e-300) if nostop else settings
-        plain_seeds = list(seeds)[:3] if nostop else seeds  # ~30 s per run when nostop
-        res = [_scipy_plain(prob, st, s) for s in plain_seeds]
-        rows["scipy-plain"] = _summary(f"scipy (vectorized=False, {len(res)} seeds)", res)
-        for ref in ("scipy", "scipy-plain"):
+        for opt in ("paper", "improved"):
+            for engine in ("compiled", "numpy"):
+                seeds_here = seeds if engine == "compiled" or st is base else seeds[:5]
+                res, walls = _timed(lambda s, o=opt, e=engine, st=st: solve_p1(
+                    prob, optimizer=o, settings=st, seed=s, engine=e), seeds_here)
+                rows[opt, engine] = _summary(f"{opt} ({engine} engine, {len(res)} seeds)",
+                                             res, walls)
+        for vectorized, compiled, name in (
+                (False, False, "scipy default use, NumPy model"),
+                (False, True, "scipy default use, compiled scorer"),
+                (True, True, "scipy vectorized, compiled scorer (optimizer 'scipy')"),
+                (True, False, "scipy vectorized, NumPy model")):
+            n_here = n_seeds
+            if st is nostop:  # 1000 generations: ~40 s a run for scipy + NumPy, one call
+                n_here = 3 if not (vectorized or compiled) else min(n_seeds, 10)  # per point
+            res, walls = _timed(_scipy(prob, st, vectorized, compiled), seeds[:n_here])
+            rows[name] = _summary(f"{name} ({len(res)} seeds)", res, walls)
+        for name in [k for k in rows if isinstance(k, str)]:
             for opt in ("paper", "improved"):
-                print(f"    {ref} / {opt} median time: {rows[ref][0] / rows[opt][0]:.1f}x")
+                print(f"    {name} / {opt} (compiled): "
+                      f"{rows[name][0] / rows[opt, 'compiled'][0]:.1f}x")
 
 
 def _scenarios():
@@ -125,16 +149,22 @@ def part_batch() -> None:
           "(gain-independent floor of Theorem 4 > rho)")
     print(f"batch of {prob.n_instances} instances (rho in [0.995, 0.9999] x D_c,max in "
           "[0.06, 0.12] s), Table II settings")
-    for label, opt, options in (("paper", "paper", None),
-                                ("improved, no polish", "improved",
-                                 replace(IMPROVED, polish=False)),
-                                ("improved", "improved", None)):
+    for opt in ("paper", "improved"):  # compile (Numba) before timing
+        solve_p1_batch(prob.take([0, 1]), optimizer=opt, seeds=0)
+    for label, opt, options, engine in (
+            ("paper", "paper", None, "compiled"),
+            ("improved, no polish", "improved", replace(IMPROVED, polish=False), "compiled"),
+            ("improved", "improved", None, "compiled"),
+            ("paper, numpy engine", "paper", None, "numpy"),
+            ("improved, no polish, numpy", "improved", replace(IMPROVED, polish=False),
+             "numpy"),
+            ("improved, numpy engine", "improved", None, "numpy")):
         t0 = time.perf_counter()
-        res = solve_p1_batch(prob, optimizer=opt, seeds=0, options=options)
+        res = solve_p1_batch(prob, optimizer=opt, seeds=0, options=options, engine=engine)
         wall = time.perf_counter() - t0
         g = np.array([r.generations for r in res])
         f = np.array([r.feasible for r in res])
-        print(f"  {label:<22} wall {wall:7.2f} s  feasible {f.mean():6.1%}  unresolved "
+        print(f"  {label:<28} wall {wall:7.2f} s  feasible {f.mean():6.1%}  unresolved "
               f"{int((~f & ~certified).sum())}  generations median {np.median(g):.0f} max "
               f"{g.max()}  evaluations {sum(r.evaluations for r in res)}")
 

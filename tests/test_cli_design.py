@@ -87,3 +87,22 @@ def test_design_table_output_flags_infeasible(capsys):
 def test_design_bad_input_exits_2(capsys):
     rc, _, err = _run(capsys, "--rho", "1.5")
     assert rc == 2 and "rho" in err
+
+
+def test_design_engines(capsys):
+    # both engines reach the same polished design; the reported numbers are the NumPy model's
+    out = {}
+    for engine in ("compiled", "numpy"):
+        rc, text, _ = _run(capsys, "--json", "--engine", engine, "--seed", "3")
+        assert rc == 0
+        out[engine] = json.loads(text)
+        assert out[engine]["engine"] == engine
+    a, b = out["compiled"], out["numpy"]
+    assert a["feasible"] and b["feasible"]
+    assert abs(a["cost"] - b["cost"]) <= 1e-7 * b["cost"]
+    # 'auto' takes the NumPy engine for the exact variant; 'compiled' refuses it in one line
+    rc, text, _ = _run(capsys, "--json", "--variant", "exact", "--set", "de.max_generations=5")
+    assert rc == 0 and json.loads(text)["engine"] == "numpy"
+    rc, _, err = _run(capsys, "--engine", "compiled", "--variant", "exact")
+    assert rc == 2 and "engine 'compiled'" in err and "'exact'" in err
+    assert len(err.strip().splitlines()) == 1

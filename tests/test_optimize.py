@@ -298,18 +298,33 @@ def test_warm_start_is_kept_or_improved(p1):
     assert r.feasible and r.cost <= ref.cost * (1 + 1e-9)
 
 
-def test_scipy_uses_the_same_population(p1, monkeypatch):
+@pytest.mark.parametrize("engine", ["numpy", "compiled"])
+def test_scipy_uses_the_same_population(p1, monkeypatch, engine):
     import csc_analysis.optimize.baseline as baseline
 
     sizes = []
-    real = baseline.evaluate_decisions
+    if engine == "numpy":
+        real = baseline.evaluate_decisions
 
-    def spy(problem, z):
-        sizes.append(z.shape[1])
-        return real(problem, z)
+        def spy(problem, z):
+            sizes.append(z.shape[1])
+            return real(problem, z)
 
-    monkeypatch.setattr(baseline, "evaluate_decisions", spy)
-    r = solve_p1(p1, optimizer="scipy", seed=0, settings=_short(20))
+        monkeypatch.setattr(baseline, "evaluate_decisions", spy)
+    else:
+        real_request = baseline.compiled_request
+
+        def spy_request(data, i=0):
+            request = real_request(data, i)
+
+            def counted(pts):
+                sizes.append(pts.shape[0])
+                return request(pts)
+
+            return counted
+
+        monkeypatch.setattr(baseline, "compiled_request", spy_request)
+    r = solve_p1(p1, optimizer="scipy", seed=0, settings=_short(20), engine=engine)
     # whole populations are scored in one call: N_p = 15 points (single points: scipy's
     # checks of its incumbent); every point evaluated is counted
     assert set(sizes) <= {1, 15} and sizes.count(15) >= r.generations + 1

@@ -179,16 +179,21 @@ class P1Problem:
             names=tuple(s.name for s in scenarios),
         )
 
+    def take(self, idx) -> P1Problem:
+        """The instances ``idx`` (a sequence or int array of indices), as a new problem."""
+        idx = np.asarray(idx, dtype=np.int64).reshape(-1)
+        link = lambda lp: LinkParams(np.asarray(lp.theta)[idx],  # noqa: E731
+                                     np.asarray(lp.snr_linear)[idx], np.asarray(lp.beta)[idx])
+        return replace(self, estimate=self.estimate[idx], rho=self.rho[idx],
+                       d_max_s=self.d_max_s[idx], bits=self.bits[idx], lambda_u=self.lambda_u[idx],
+                       total_bandwidth_hz=self.total_bandwidth_hz[idx],
+                       box_lower=self.box_lower[idx], box_upper=self.box_upper[idx],
+                       uplink=link(self.uplink), downlink=link(self.downlink), c_d=self.c_d[idx],
+                       names=tuple(self.names[i] for i in idx) if self.names else ())
+
     def instance(self, i: int) -> P1Problem:
         """The single-instance problem number ``i``."""
-        sl = slice(i, i + 1)
-        link = lambda lp: LinkParams(lp.theta[sl], lp.snr_linear[sl], lp.beta[sl])  # noqa: E731
-        return replace(self, estimate=self.estimate[sl], rho=self.rho[sl],
-                       d_max_s=self.d_max_s[sl], bits=self.bits[sl], lambda_u=self.lambda_u[sl],
-                       total_bandwidth_hz=self.total_bandwidth_hz[sl],
-                       box_lower=self.box_lower[sl], box_upper=self.box_upper[sl],
-                       uplink=link(self.uplink), downlink=link(self.downlink), c_d=self.c_d[sl],
-                       names=self.names[sl] if self.names else ())
+        return self.take([i])
 
 
 @dataclass(frozen=True, eq=False)

@@ -2,13 +2,16 @@
 
 - :mod:`.de` -- the generic batched DE core :func:`de_minimize` and the options
   :class:`DEOptions` that spell out each reading of the printed algorithm.
-- :mod:`.p1` -- :func:`solve_p1`, :func:`solve_p1_batch` and the result :class:`DEResult`.
+- :mod:`.de_compiled` -- the same generations for P1 in one Numba-compiled loop per instance
+  around the compiled scorer :mod:`csc_analysis.model.p1_kernel` (the default engine).
+- :mod:`.p1` -- :func:`solve_p1`, :func:`solve_p1_batch`, the result :class:`DEResult` and the
+  engines (:data:`ENGINES`).
 - :mod:`.polish` -- the SLSQP polish of the improved variant.
 - :mod:`.baseline` -- :func:`scipy.optimize.differential_evolution` at the same settings.
 """
 
 from .de import IMPROVED, PAPER, CoreResult, DEOptions, de_minimize
-from .p1 import OPTIMIZERS, PRESETS, DEResult, solve_p1, solve_p1_batch, subset
+from .p1 import ENGINES, OPTIMIZERS, PRESETS, DEResult, solve_p1, solve_p1_batch, subset
 
-__all__ = ["IMPROVED", "OPTIMIZERS", "PAPER", "PRESETS", "CoreResult", "DEOptions", "DEResult",
-           "de_minimize", "solve_p1", "solve_p1_batch", "subset"]
+__all__ = ["ENGINES", "IMPROVED", "OPTIMIZERS", "PAPER", "PRESETS", "CoreResult", "DEOptions",
+           "DEResult", "de_minimize", "solve_p1", "solve_p1_batch", "subset"]

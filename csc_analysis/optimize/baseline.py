@@ -16,6 +16,10 @@ Matched to Algorithm 1's settings:
   energies, with ``tol = settings.tol`` and ``atol = 0`` -- the same number as Algorithm 1's
   tol, not the same rule (scipy has no counter n).
 
+Evaluations go through the compiled scorer (:mod:`csc_analysis.model.p1_kernel`) when the
+problem's variant has one, as for the package's own DE, so that a comparison of the two
+measures the optimisers and not the model code; ``data=None`` keeps the NumPy model.
+
 The objective and the constraint are evaluated from the same model call: scipy asks for the
 constraints of a population first and then for the cost of its feasible members, so the
 evaluation of the constraint call is kept and the cost looked up, not recomputed.
@@ -29,25 +33,31 @@ import numpy as np
 from scipy.optimize import NonlinearConstraint, differential_evolution
 
 from ..model.design import CONSTRAINTS, P1Problem, evaluate_decisions
+from ..model.p1_kernel import KernelData
 from ..scenario import DESettings
-from .polish import _scales
+from .polish import _scales, compiled_request
 
 # scipy >= 1.15 names the generator argument ``rng`` (``seed`` is the older name)
 _RNG_KEYWORD = "rng" if "rng" in inspect.signature(differential_evolution).parameters \
     else "seed"
 
 
-def _solve_one(problem: P1Problem, settings: DESettings, seed, z0, vectorized: bool = True):
+def _solve_one(problem: P1Problem, settings: DESettings, seed, z0, vectorized: bool = True,
+               data: KernelData | None = None):
     lo, hi = (b[0] for b in problem.decision_bounds())
     d = lo.size
     scales = _scales(problem)
     cache: dict[bytes, float] = {}
     count = [0]
+    request = None if data is None else compiled_request(data)
 
     def _eval(z):  # z (S, D)
         z = np.atleast_2d(z)
-        ev = evaluate_decisions(problem, z[None])
         count[0] += z.shape[0]
+        if request is not None:
+            cost, res, _ = request(z)
+            return cost, np.nan_to_num(res / scales, nan=np.inf)
+        ev = evaluate_decisions(problem, z[None])
         g = np.stack([ev.residuals[c][0] for c in CONSTRAINTS], axis=-1) / scales
         return ev.cost[0], np.nan_to_num(g, nan=np.inf)
 
@@ -92,19 +102,19 @@ def _solve_one(problem: P1Problem, settings: DESettings, seed, z0, vectorized: b
 
 
 def solve_scipy(problem: P1Problem, settings: DESettings, seeds, initial=None,
-                vectorized: bool = True):
+                vectorized: bool = True, data: KernelData | None = None):
     """Solve each instance with scipy's DE (a loop: scipy has no batch); returns the points
     (I, D) and the per-instance metadata. ``vectorized=False`` is scipy's default usage (one
-    call per point, ``updating="immediate"``), kept for the benchmark."""
+    call per point, ``updating="immediate"``), kept for the benchmark. ``data``: the
+    problem packed for the compiled scorer, or None for the NumPy model."""
     n = problem.n_instances
-    from .p1 import subset
-
     z = np.empty((n, problem.n_decision))
     gens, evals, reasons = [], [], []
     for i in range(n):
-        sub = problem if n == 1 else subset(problem, [i])
+        sub = problem if n == 1 else problem.take([i])
         zi, g, e, r = _solve_one(sub, settings, seeds[i],
-                                 None if initial is None else initial[i], vectorized)
+                                 None if initial is None else initial[i], vectorized,
+                                 None if data is None else data.take([i]))
         z[i] = zi
         gens.append(g)
         evals.append(e)

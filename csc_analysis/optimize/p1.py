@@ -17,6 +17,16 @@ Optimizers (:data:`OPTIMIZERS`):
                 two further scenarios (``benchmarks/README.md``).
 ``"scipy"``     :func:`scipy.optimize.differential_evolution` at the same population, F, CR
                 and generation budget (:mod:`.baseline`).
+
+Engines (:data:`ENGINES`): ``"compiled"`` scores candidates with the compiled kernel
+(:mod:`csc_analysis.model.p1_kernel`) and runs the DE generations in a compiled loop
+(:mod:`.de_compiled`); ``"numpy"`` uses :func:`~csc_analysis.model.design.evaluate_decisions`
+and the NumPy core :func:`~csc_analysis.optimize.de.de_minimize` (the reference, and the only
+engine for the ``exact`` variant); ``"auto"`` (default) is ``"compiled"`` where the variant
+allows. Both give the same generations for the same scores (tested); the two scorers agree to
+rounding (about 1e-14 relative), so a trajectory may differ between engines where a
+comparison falls within rounding. Every returned design is re-evaluated with
+:func:`~csc_analysis.model.design.evaluate_decisions`, whichever engine found it.
 """
 
 from __future__ import annotations
@@ -26,16 +36,18 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 from ..errors import DimensionError, InvalidArgumentError
+from ..model import p1_kernel
 from ..model.design import P1Problem, evaluate_decisions, split_decision
-from ..model.links import LinkParams
 from ..scenario import DESettings
 from .de import IMPROVED, PAPER, DEOptions, de_minimize
+from .de_compiled import de_minimize_p1, warm_up
 from .polish import polish_batch
 
 OPTIMIZERS: tuple[str, ...] = ("paper", "improved", "scipy")
+ENGINES: tuple[str, ...] = ("auto", "compiled", "numpy")
 PRESETS: dict[str, DEOptions] = {"paper": PAPER, "improved": IMPROVED}
 
 
@@ -49,8 +61,11 @@ class DEResult:
     ``violated`` names the binding constraint (:meth:`P1Evaluation.binding`), and the point
     is the least-violating one: it is not a design.
 
-    ``seconds`` is the wall time of the solve alone; in a batch, the batch's wall time
-    divided by the number of instances (``batch_size``).
+    ``seconds`` is the wall time of the solve alone (the search and the polish; not the
+    compilation of the compiled engine, nor the final re-evaluation of the output with the
+    NumPy model); in a batch, the batch's wall time divided by the number of instances
+    (``batch_size``). ``engine`` says which engine searched (``"compiled"`` or
+    ``"numpy"``).
     """
 
     gain: np.ndarray             # (m, n)
@@ -72,27 +87,14 @@ class DEResult:
     rate_bound: float = float("nan")  # Theorem 4's bound at the estimate
     polished: bool = False
     batch_size: int = 1
+    engine: str = "numpy"        # which engine searched ("compiled" or "numpy")
     kind: str = "bound"
     options: DEOptions | None = field(default=None, repr=False)
 
 
-def _take(a, idx):
-    return np.asarray(a)[idx]
-
-
 def subset(problem: P1Problem, idx) -> P1Problem:
-    """The instances ``idx`` (int array) of a batch, as a new :class:`P1Problem`."""
-    idx = np.asarray(idx, dtype=np.int64)
-    link = lambda lp: LinkParams(_take(lp.theta, idx), _take(lp.snr_linear, idx),  # noqa: E731
-                                 _take(lp.beta, idx))
-    return replace(problem, estimate=problem.estimate[idx], rho=problem.rho[idx],
-                   d_max_s=problem.d_max_s[idx], bits=problem.bits[idx],
-                   lambda_u=problem.lambda_u[idx],
-                   total_bandwidth_hz=problem.total_bandwidth_hz[idx],
-                   box_lower=problem.box_lower[idx], box_upper=problem.box_upper[idx],
-                   uplink=link(problem.uplink), downlink=link(problem.downlink),
-                   c_d=problem.c_d[idx],
-                   names=tuple(problem.names[i] for i in idx) if problem.names else ())
+    """The instances ``idx`` (int array) of a batch: :meth:`P1Problem.take`."""
+    return problem.take(idx)
 
 
 class _BatchObjective:
@@ -109,7 +111,7 @@ class _BatchObjective:
         else:
             key = active.tobytes()
             if key != self._key:
-                self._key, self._sub = key, subset(self.problem, active)
+                self._key, self._sub = key, self.problem.take(active)
             sub = self._sub
         ev = evaluate_decisions(sub, z)
         return ev.cost, ev.violation
@@ -138,7 +140,7 @@ def _seeds(seeds, n: int) -> list[int | None]:
 
 
 def _results(problem: P1Problem, z: np.ndarray, meta: dict, seeds, seconds: float,
-             optimizer: str, options) -> list[DEResult]:
+             optimizer: str, options, engine: str = "numpy") -> list[DEResult]:
     """Evaluate the output points (I, D) once more and package them."""
     ev = evaluate_decisions(problem, z[:, None, :])
     binding = ev.binding()
@@ -156,15 +158,16 @@ def _results(problem: P1Problem, z: np.ndarray, meta: dict, seeds, seconds: floa
             stop_reason=str(meta["stop_reason"][i]), seed=seeds[i], seconds=seconds / n,
             optimizer=optimizer, decision=z[i].copy(), violation=float(ev.violation[i, 0]),
             rate_bound=float(ev.rate_bound[i, 0]), polished=bool(meta["polished"][i]),
-            batch_size=n, kind="bound" if feas else "infeasible", options=options))
+            batch_size=n, kind="bound" if feas else "infeasible", options=options,
+            engine=engine))
     return out
 
 
 def solve_p1_batch(problem: P1Problem, *, optimizer: str = "improved",
                    settings: DESettings | None = None, seeds: int | Sequence[int] | None = 0,
-                   initial: np.ndarray | None = None, options: DEOptions | None = None
-                   ) -> list[DEResult]:
-    """Solve the I instances of ``problem`` together (one array program per generation).
+                   initial: np.ndarray | None = None, options: DEOptions | None = None,
+                   engine: str = "auto") -> list[DEResult]:
+    """Solve the I instances of ``problem`` together.
 
     Parameters
     ----------
@@ -180,6 +183,7 @@ def solve_p1_batch(problem: P1Problem, *, optimizer: str = "improved",
         population.
     options : overrides the optimizer's reading of Algorithm 1 (:class:`DEOptions`); only for
         ``"paper"`` and ``"improved"``.
+    engine : ``"auto"``, ``"compiled"`` or ``"numpy"`` (:data:`ENGINES`, module docstring).
 
     Returns
     -------
@@ -193,14 +197,41 @@ def solve_p1_batch(problem: P1Problem, *, optimizer: str = "improved",
     ``OMP_NUM_THREADS``/``OPENBLAS_NUM_THREADS`` or an enclosing ``threadpool_limits`` say
     (another BLAS build or CPU may still differ in the last bits).
     """
-    with threadpool_limits(limits=1, user_api="blas"):
-        return _solve_p1_batch(problem, optimizer, settings, seeds, initial, options)
+    with _blas_single_thread():
+        return _solve_p1_batch(problem, optimizer, settings, seeds, initial, options, engine)
 
 
-def _solve_p1_batch(problem, optimizer, settings, seeds, initial, options) -> list[DEResult]:
+_CONTROLLER: list = []
+
+
+def _blas_single_thread():
+    """``threadpool_limits(1, "blas")`` on a controller built once (building one reads the
+    process's memory map, about a millisecond)."""
+    if not _CONTROLLER:
+        _CONTROLLER.append(ThreadpoolController())
+    return _CONTROLLER[0].limit(limits=1, user_api="blas")
+
+
+def _kernel_data(problem: P1Problem, engine: str):
+    """The packed problem for the compiled engine, or None for the NumPy engine."""
+    if engine not in ENGINES:
+        raise InvalidArgumentError(f"engine must be one of {ENGINES}, got {engine!r}")
+    if engine == "numpy":
+        return None
+    data = p1_kernel.pack_cached(problem)
+    if data is None and engine == "compiled":
+        raise InvalidArgumentError(
+            f"engine 'compiled' covers the variants {p1_kernel.SUPPORTED_VARIANTS}, not "
+            f"{problem.variant!r}; use engine='numpy' or 'auto'")
+    return data
+
+
+def _solve_p1_batch(problem, optimizer, settings, seeds, initial, options, engine
+                    ) -> list[DEResult]:
     _check_problem(problem)
     if optimizer not in OPTIMIZERS:
         raise InvalidArgumentError(f"optimizer must be one of {OPTIMIZERS}, got {optimizer!r}")
+    data = _kernel_data(problem, engine)
     if settings is None:
         settings = DESettings(gain_bound=problem.gain_bound)
     if not isinstance(settings, DESettings):
@@ -224,35 +255,50 @@ def _solve_p1_batch(problem, optimizer, settings, seeds, initial, options) -> li
                                        "not to 'scipy'")
         from .baseline import solve_scipy
 
+        if data is not None:
+            p1_kernel.warm_up(data)
         t0 = time.perf_counter()
-        z, meta = solve_scipy(problem, settings, seed_list, initial)
+        z, meta = solve_scipy(problem, settings, seed_list, initial, data=data)
         return _results(problem, z, meta, seed_list, time.perf_counter() - t0, optimizer,
-                        None)
+                        None, _engine_name(data))
 
     opt = PRESETS[optimizer] if options is None else options
     if not isinstance(opt, DEOptions):
         raise InvalidArgumentError(f"options must be a DEOptions, got {type(opt).__name__}")
+    if data is not None:
+        warm_up(data, settings, opt)
+        if opt.polish:
+            p1_kernel.warm_up(data)
     t0 = time.perf_counter()
     rngs = [np.random.default_rng(s) for s in seed_list]
     lo, hi = problem.decision_bounds()
-    core = de_minimize(_BatchObjective(problem), lo, hi, settings, rngs, options=opt,
-                       initial=initial)
+    if data is None:
+        core = de_minimize(_BatchObjective(problem), lo, hi, settings, rngs, options=opt,
+                           initial=initial)
+    else:
+        core = de_minimize_p1(data, lo, hi, settings, rngs, options=opt, initial=initial)
     z = core.x.copy()
     evals = core.evaluations.copy()
     polished = np.zeros(n, dtype=bool)
     if opt.polish:
         which = np.flatnonzero(core.feasible)
-        z, extra = polish_batch(problem, z, which)
+        z, extra = polish_batch(problem, z, which, data=data)
         polished = np.any(z != core.x, axis=-1)
         evals += extra
     meta = {"generations": core.generations, "evaluations": evals,
             "stop_reason": core.stop_reason, "polished": polished}
-    return _results(problem, z, meta, seed_list, time.perf_counter() - t0, optimizer, opt)
+    return _results(problem, z, meta, seed_list, time.perf_counter() - t0, optimizer, opt,
+                    _engine_name(data))
+
+
+def _engine_name(data) -> str:
+    return "numpy" if data is None else "compiled"
 
 
 def solve_p1(problem: P1Problem, *, optimizer: str = "improved",
              settings: DESettings | None = None, seed: int | None = 0,
-             initial: np.ndarray | None = None, options: DEOptions | None = None) -> DEResult:
+             initial: np.ndarray | None = None, options: DEOptions | None = None,
+             engine: str = "auto") -> DEResult:
     """Solve one P1 instance (``problem`` must hold exactly one); see :func:`solve_p1_batch`.
 
     ``initial`` is a warm start of shape (D,) or (1, D).
@@ -265,4 +311,4 @@ def solve_p1(problem: P1Problem, *, optimizer: str = "improved",
         raise InvalidArgumentError(f"seed must be an int or None, got {seed!r}")
     return solve_p1_batch(problem, optimizer=optimizer, settings=settings,
                           seeds=None if seed is None else [int(seed)], initial=initial,
-                          options=options)[0]
+                          options=options, engine=engine)[0]

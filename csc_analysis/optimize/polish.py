@@ -24,7 +24,9 @@ from collections.abc import Callable
 import numpy as np
 from scipy.optimize import minimize
 
+from ..model import p1_kernel
 from ..model.design import CONSTRAINTS, P1Problem, evaluate_decisions
+from ..model.p1_kernel import KernelData
 
 _STEP = 1e-7    # forward-difference step in the unit box
 _MARGIN = 1e-9  # SLSQP meets constraints only to ~1e-10: aim this far inside
@@ -97,9 +99,28 @@ def _slsqp(request: Request, lo, hi, scales, z0, max_iter: int) -> tuple[np.ndar
     return (z1 if better else z0), count[0]
 
 
-def polish_point(problem: P1Problem, z0: np.ndarray, max_iter: int = 50
-                 ) -> tuple[np.ndarray, int]:
+def compiled_request(data: KernelData, i: int = 0) -> Request:
+    """A :data:`Request` for instance ``i`` through the compiled scorer
+    (:mod:`csc_analysis.model.p1_kernel`)."""
+    args = p1_kernel.instance_args(data, i)
+    first = p1_kernel.RES0
+
+    def request(pts):
+        pts = np.ascontiguousarray(pts, dtype=float)
+        out = np.empty((pts.shape[0], p1_kernel.N_OUT))
+        p1_kernel.score_instance(pts, *args, out)
+        return (out[:, p1_kernel.COST], out[:, first:first + len(CONSTRAINTS)],
+                out[:, p1_kernel.VIOLATION])
+
+    return request
+
+
+def polish_point(problem: P1Problem, z0: np.ndarray, max_iter: int = 50,
+                 data: KernelData | None = None) -> tuple[np.ndarray, int]:
     """Refine a feasible decision vector ``z0`` (D,) of the single-instance ``problem``.
+
+    ``data``: the problem packed for the compiled scorer (:func:`p1_kernel.pack`); without
+    it every evaluation goes through :func:`evaluate_decisions`.
 
     Returns
     -------
@@ -112,6 +133,8 @@ def polish_point(problem: P1Problem, z0: np.ndarray, max_iter: int = 50
     def request(pts):
         return _unpack(evaluate_decisions(problem, pts[None]), 0)
 
+    if data is not None:
+        request = compiled_request(data)
     return _slsqp(request, lo, hi, _scales(problem), np.asarray(z0, float), max_iter)
 
 
@@ -156,8 +179,6 @@ class _Broker:
             raise
 
     def _serve(self) -> None:
-        from .p1 import subset
-
         while True:
             with self.cond:
                 self.cond.wait_for(lambda: len(self.pending) == len(self.live))
@@ -169,28 +190,35 @@ class _Broker:
             k = max(p.shape[0] for _, (_, p) in batch)
             z = np.stack([np.vstack([p, np.repeat(p[-1:], k - p.shape[0], axis=0)])
                           for _, (_, p) in batch])
-            ev = evaluate_decisions(subset(self.problem, inst), z)
+            ev = evaluate_decisions(self.problem.take(inst), z)
             parts = _unpack(ev)
             for j, (w, (_, p)) in enumerate(batch):
                 self.results[w] = tuple(a[j, :p.shape[0]] for a in parts)
                 self.ready[w].set()
 
 
-def polish_batch(problem: P1Problem, z: np.ndarray, which, max_iter: int = 50
-                 ) -> tuple[np.ndarray, np.ndarray]:
+def polish_batch(problem: P1Problem, z: np.ndarray, which, max_iter: int = 50,
+                 data: KernelData | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Polish the points ``z[i]`` (I, D) for the instances ``which``; returns the new points
-    and the evaluations spent per instance."""
+    and the evaluations spent per instance.
+
+    With ``data`` (the compiled scorer, a few microseconds per call) the instances are
+    polished one after another; without it, by worker threads whose NumPy evaluations a
+    broker gathers into one array call per round."""
     z = np.array(z, dtype=float)
     evals = np.zeros(problem.n_instances, dtype=np.int64)
     todo = [int(i) for i in which]
     if not todo:
         return z, evals
     lo_all, hi_all = problem.decision_bounds()
-    if len(todo) == 1 or problem.n_instances == 1 or not _THREAD_SAFE:
-        from .p1 import subset
-
+    if data is not None:
         for i in todo:
-            sub = problem if problem.n_instances == 1 else subset(problem, [i])
+            z[i], evals[i] = _slsqp(compiled_request(data, i), lo_all[i], hi_all[i],
+                                    _scales(problem, i), z[i], max_iter)
+        return z, evals
+    if len(todo) == 1 or problem.n_instances == 1 or not _THREAD_SAFE:
+        for i in todo:
+            sub = problem if problem.n_instances == 1 else problem.take([i])
             z[i], evals[i] = polish_point(sub, z[i], max_iter)
         return z, evals
     n_workers = min(_WORKERS, len(todo))

@@ -6,6 +6,7 @@ import argparse
 
 from ...model.design import P1Problem
 from ...optimize import OPTIMIZERS, solve_p1
+from ...optimize.p1 import ENGINES
 from ..common import (
     add_operating_point_arguments,
     add_scenario_arguments,
@@ -28,6 +29,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--optimizer", default="improved", choices=OPTIMIZERS,
                    help="Algorithm 1 as printed ('paper'), the improved variant (default), "
                    "or scipy's differential_evolution at the same settings")
+    p.add_argument("--engine", default="auto", choices=ENGINES,
+                   help="'compiled' (Numba: the scorer and the DE loop), 'numpy' (the "
+                   "reference array code) or 'auto' (default: compiled where the variant "
+                   "allows, i.e. not for --variant exact)")
     add_variant_argument(p)
 
 
@@ -39,9 +44,10 @@ def design(args: argparse.Namespace) -> dict:
     variant = variant_from_args(args)
     sc = operating_point_scenario(args)
     prob = P1Problem.from_scenario(sc, variant=variant)
-    res = solve_p1(prob, optimizer=args.optimizer, settings=sc.de, seed=args.seed)
+    res = solve_p1(prob, optimizer=args.optimizer, settings=sc.de, seed=args.seed,
+                   engine=args.engine)
     out = {
-        "optimizer": res.optimizer, "variant": variant, "seed": res.seed,
+        "optimizer": res.optimizer, "engine": res.engine, "variant": variant, "seed": res.seed,
         "rho": sc.control.rho, "d_max": sc.network.d_max_s, "bits": sc.sensing.bits,
         "feasible": res.feasible, "violated": res.violated, "kind": res.kind,
         "gain": res.gain.ravel().tolist(), "w_u": res.w_u, "w_d": res.w_d,
