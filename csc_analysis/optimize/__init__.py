@@ -11,7 +11,7 @@
 """
 
 from .de import IMPROVED, PAPER, CoreResult, DEOptions, de_minimize
-from .p1 import ENGINES, OPTIMIZERS, PRESETS, DEResult, solve_p1, solve_p1_batch, subset
+from .p1 import ENGINES, OPTIMIZERS, PRESETS, DEResult, solve_p1, solve_p1_batch
 
 __all__ = ["ENGINES", "IMPROVED", "OPTIMIZERS", "PAPER", "PRESETS", "CoreResult", "DEOptions",
-           "DEResult", "de_minimize", "solve_p1", "solve_p1_batch", "subset"]
+           "DEResult", "de_minimize", "solve_p1", "solve_p1_batch"]

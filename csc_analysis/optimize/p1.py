@@ -31,6 +31,7 @@ comparison falls within rounding. Every returned design is re-evaluated with
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -90,11 +91,6 @@ class DEResult:
     engine: str = "numpy"        # which engine searched ("compiled" or "numpy")
     kind: str = "bound"
     options: DEOptions | None = field(default=None, repr=False)
-
-
-def subset(problem: P1Problem, idx) -> P1Problem:
-    """The instances ``idx`` (int array) of a batch: :meth:`P1Problem.take`."""
-    return problem.take(idx)
 
 
 class _BatchObjective:
@@ -201,15 +197,14 @@ def solve_p1_batch(problem: P1Problem, *, optimizer: str = "improved",
         return _solve_p1_batch(problem, optimizer, settings, seeds, initial, options, engine)
 
 
-_CONTROLLER: list = []
+@functools.cache
+def _threadpool_controller() -> ThreadpoolController:
+    return ThreadpoolController()  # building one reads the process's memory map (~1 ms)
 
 
 def _blas_single_thread():
-    """``threadpool_limits(1, "blas")`` on a controller built once (building one reads the
-    process's memory map, about a millisecond)."""
-    if not _CONTROLLER:
-        _CONTROLLER.append(ThreadpoolController())
-    return _CONTROLLER[0].limit(limits=1, user_api="blas")
+    """``threadpool_limits(1, "blas")`` on a controller built once."""
+    return _threadpool_controller().limit(limits=1, user_api="blas")
 
 
 def _kernel_data(problem: P1Problem, engine: str):
