@@ -34,10 +34,23 @@ _OVERRIDES = [
 ]
 
 
-@pytest.fixture(scope="module", params=["derived", "printed"])
+# a second plant: two inputs, coupled Q, R and P (every off-diagonal term of the plans, an
+# A~ entry that is neither 0 nor 1 off the diagonal, a B~ row with two entries)
+_TWO_INPUTS = {"plant.a": [[0.0, 1.0, 0.0], [0.0, -0.5, 1.0], [0.3, 0.0, -8.0]],
+               "plant.b": [[0.0, 0.5], [0.0, 0.0], [-8.0, 0.2]],
+               "weights.q": [[10.0, 1.0, 0.0], [1.0, 10.0, 0.5], [0.0, 0.5, 1.0]],
+               "weights.r": [[1.0, 0.3], [0.3, 2.0]],
+               "weights.p": [[10.0, 0.2, 0.0], [0.2, 10.0, 0.0], [0.0, 0.0, 1.0]]}
+
+
+@pytest.fixture(scope="module", params=[("derived", False), ("printed", False),
+                                        ("derived", True), ("printed", True)],
+                ids=["derived", "printed", "derived-2-inputs", "printed-2-inputs"])
 def problem(request, table2):
-    return P1Problem.from_scenarios([table2.with_overrides(o) for o in _OVERRIDES],
-                                    variant=request.param)
+    variant, two_inputs = request.param
+    base = table2.with_overrides(_TWO_INPUTS) if two_inputs else table2
+    return P1Problem.from_scenarios([base.with_overrides(o) for o in _OVERRIDES],
+                                    variant=variant)
 
 
 def _candidates(problem, n, rng):
@@ -137,9 +150,10 @@ def _variants():
     return out
 
 
-@pytest.fixture(scope="module")
-def derived(table2):
-    return P1Problem.from_scenarios([table2.with_overrides(o) for o in _OVERRIDES])
+@pytest.fixture(scope="module", params=[False, True], ids=["table2", "2-inputs"])
+def derived(request, table2):
+    base = table2.with_overrides(_TWO_INPUTS) if request.param else table2
+    return P1Problem.from_scenarios([base.with_overrides(o) for o in _OVERRIDES])
 
 
 def test_compiled_loop_equals_reference_loop(derived):
