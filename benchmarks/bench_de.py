@@ -30,10 +30,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from csc_analysis.model import p1_kernel
 from csc_analysis.model.convergence import gain_independent_rate_floor
 from csc_analysis.model.design import P1Problem
-from csc_analysis.optimize import IMPROVED, solve_p1, solve_p1_batch
+from csc_analysis.optimize import IMPROVED, compiled, solve_p1, solve_p1_batch
 from csc_analysis.optimize.baseline import solve_scipy
 from csc_analysis.optimize.p1 import _results
 from csc_analysis.scenario import DESettings, table2
@@ -52,8 +51,8 @@ def _summary(name, results, walls=None):
 
 
 def _timed(fn, seeds):
-    """Results and wall times of ``fn(seed)`` (the whole call: packing the problem, the
-    search, the polish and the re-evaluation of the output with the NumPy model)."""
+    """Results and wall times of ``fn(seed)`` (the whole call: the search, the polish and the
+    re-evaluation of the output with the NumPy model)."""
     res, walls = [], []
     for s in seeds:
         t0 = time.perf_counter()
@@ -62,14 +61,15 @@ def _timed(fn, seeds):
     return res, walls
 
 
-def _scipy(prob, settings, vectorized, compiled):
-    """scipy's DE on P1; ``compiled`` selects the compiled scorer, else the NumPy model."""
-    data = p1_kernel.pack(prob) if compiled else None
+def _scipy(prob, settings, vectorized, use_kernel):
+    """scipy's DE on P1; ``use_kernel`` selects the compiled scorer, else the NumPy model."""
+    data = compiled.pack(prob) if use_kernel else None
 
     def run(seed):
         t0 = time.perf_counter()
         z, meta = solve_scipy(prob, settings, [seed], None, vectorized=vectorized, data=data)
-        return _results(prob, z, meta, [seed], time.perf_counter() - t0, "scipy", None)[0]
+        return _results(prob, z, meta, [seed], time.perf_counter() - t0, "scipy", None,
+                        "compiled" if use_kernel else "numpy")[0]
 
     return run
 
@@ -92,15 +92,15 @@ def part_single(n_seeds: int) -> None:
                     prob, optimizer=o, settings=st, seed=s, engine=e), seeds_here)
                 rows[opt, engine] = _summary(f"{opt} ({engine} engine, {len(res)} seeds)",
                                              res, walls)
-        for vectorized, compiled, name in (
+        for vectorized, use_kernel, name in (
                 (False, False, "scipy default use, NumPy model"),
                 (False, True, "scipy default use, compiled scorer"),
                 (True, True, "scipy vectorized, compiled scorer (optimizer 'scipy')"),
                 (True, False, "scipy vectorized, NumPy model")):
             n_here = n_seeds
             if st is nostop:  # 1000 generations: ~40 s a run for scipy + NumPy, one call
-                n_here = 3 if not (vectorized or compiled) else min(n_seeds, 10)  # per point
-            res, walls = _timed(_scipy(prob, st, vectorized, compiled), seeds[:n_here])
+                n_here = 3 if not (vectorized or use_kernel) else min(n_seeds, 10)  # per point
+            res, walls = _timed(_scipy(prob, st, vectorized, use_kernel), seeds[:n_here])
             rows[name] = _summary(f"{name} ({len(res)} seeds)", res, walls)
         for name in [k for k in rows if isinstance(k, str)]:
             for opt in ("paper", "improved"):

@@ -2,8 +2,8 @@
 
 - :mod:`.de` -- the generic batched DE core :func:`de_minimize` and the options
   :class:`DEOptions` that spell out each reading of the printed algorithm.
-- :mod:`.de_compiled` -- the same generations for P1 in one Numba-compiled loop per instance
-  around the compiled scorer :mod:`csc_analysis.model.p1_kernel` (the default engine).
+- :mod:`.compiled` -- the compiled engine (the default): a Numba scorer of P1 and the same
+  generations as :mod:`.de` in one compiled loop per instance.
 - :mod:`.p1` -- :func:`solve_p1`, :func:`solve_p1_batch`, the result :class:`DEResult` and the
   engines (:data:`ENGINES`).
 - :mod:`.polish` -- the SLSQP polish of the improved variant.

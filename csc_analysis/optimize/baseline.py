@@ -16,7 +16,7 @@ Matched to Algorithm 1's settings:
   energies, with ``tol = settings.tol`` and ``atol = 0`` -- the same number as Algorithm 1's
   tol, not the same rule (scipy has no counter n).
 
-Evaluations go through the compiled scorer (:mod:`csc_analysis.model.p1_kernel`) when the
+Evaluations go through the compiled scorer (:mod:`.compiled`) when the
 problem's variant has one, as for the package's own DE, so that a comparison of the two
 measures the optimisers and not the model code; ``data=None`` keeps the NumPy model.
 
@@ -33,8 +33,8 @@ import numpy as np
 from scipy.optimize import NonlinearConstraint, differential_evolution
 
 from ..model.design import CONSTRAINTS, P1Problem, evaluate_decisions
-from ..model.p1_kernel import KernelData
 from ..scenario import DESettings
+from .compiled import KernelData
 from .polish import _scales, compiled_request
 
 # scipy >= 1.15 names the generator argument ``rng`` (``seed`` is the older name)

@@ -129,11 +129,18 @@ def _better(c1, v1, c2, v2):
 
 
 def _best_index(cost, viol):
-    """Index (along the last axis) of the best member by Deb's order."""
+    """Index (along the last axis) of the best member by Deb's order: the first feasible
+    member of least cost (a NaN cost counting as +inf), else the first member of least
+    violation (NaN as +inf)."""
     feas = viol <= 0
-    key_c = np.where(feas, cost, np.inf)
-    any_f = feas.any(axis=-1)
-    return np.where(any_f, np.argmin(key_c, axis=-1), np.argmin(viol, axis=-1))
+    key_c = np.where(feas & ~np.isnan(cost), cost, np.inf)
+    i_c = np.argmin(key_c, axis=-1)
+    # every feasible cost +inf or NaN: argmin may land on an infeasible member; take the
+    # first feasible one instead
+    i_c = np.where(np.take_along_axis(feas, i_c[..., None], axis=-1)[..., 0], i_c,
+                   np.argmax(feas, axis=-1))
+    i_v = np.argmin(np.where(np.isnan(viol), np.inf, viol), axis=-1)
+    return np.where(feas.any(axis=-1), i_c, i_v)
 
 
 def _donors(u, k, p, distinct: bool):
@@ -166,6 +173,10 @@ def _check_inputs(lower, upper, settings, rngs, initial):
     if len(rngs) != lower.shape[0]:
         raise DimensionError(f"rngs: expected {lower.shape[0]} generators (one per problem) "
                              f"but found {len(rngs)}")
+    if len({id(g) for g in rngs}) != len(rngs):
+        raise InvalidArgumentError("rngs: each problem needs a Generator of its own (the same "
+                                   "object appears twice), so that its result depends on its "
+                                   "own stream only")
     if not isinstance(settings, DESettings):
         raise InvalidArgumentError(f"settings must be a DESettings, got "
                                    f"{type(settings).__name__}")

@@ -18,13 +18,14 @@ Optimizers (:data:`OPTIMIZERS`):
 ``"scipy"``     :func:`scipy.optimize.differential_evolution` at the same population, F, CR
                 and generation budget (:mod:`.baseline`).
 
-Engines (:data:`ENGINES`): ``"compiled"`` scores candidates with the compiled kernel
-(:mod:`csc_analysis.model.p1_kernel`) and runs the DE generations in a compiled loop
-(:mod:`.de_compiled`); ``"numpy"`` uses :func:`~csc_analysis.model.design.evaluate_decisions`
-and the NumPy core :func:`~csc_analysis.optimize.de.de_minimize` (the reference, and the only
-engine for the ``exact`` variant); ``"auto"`` (default) is ``"compiled"`` where the variant
-allows. Both give the same generations for the same scores (tested); the two scorers agree to
-rounding (about 1e-14 relative), so a trajectory may differ between engines where a
+Engines (:data:`ENGINES`): ``"compiled"`` scores candidates with the compiled scorer and
+runs the DE generations in a compiled loop (:mod:`.compiled`); ``"numpy"`` uses
+:func:`~csc_analysis.model.design.evaluate_decisions` and the NumPy core
+:func:`~csc_analysis.optimize.de.de_minimize` (the reference, and the only engine for the
+``exact`` variant); ``"auto"`` (default) is ``"compiled"`` where the variant allows. Given the
+same scores both loops run the same generations (tested); the two scorers agree to rounding
+(about 1e-14 relative near feasible designs; up to ~1e-10 in the ``printed`` variant, whose
+Theorem 2 form cancels where mu_u ~ mu_d), so a trajectory may differ between engines where a
 comparison falls within rounding. Every returned design is re-evaluated with
 :func:`~csc_analysis.model.design.evaluate_decisions`, whichever engine found it.
 """
@@ -40,11 +41,10 @@ import numpy as np
 from threadpoolctl import ThreadpoolController
 
 from ..errors import DimensionError, InvalidArgumentError
-from ..model import p1_kernel
 from ..model.design import P1Problem, evaluate_decisions, split_decision
 from ..scenario import DESettings
+from . import compiled
 from .de import IMPROVED, PAPER, DEOptions, de_minimize
-from .de_compiled import de_minimize_p1, warm_up
 from .polish import polish_batch
 
 OPTIMIZERS: tuple[str, ...] = ("paper", "improved", "scipy")
@@ -199,7 +199,9 @@ def solve_p1_batch(problem: P1Problem, *, optimizer: str = "improved",
 
 @functools.cache
 def _threadpool_controller() -> ThreadpoolController:
-    return ThreadpoolController()  # building one reads the process's memory map (~1 ms)
+    # building one reads the process's memory map (~1 ms); the BLAS it finds is NumPy's,
+    # loaded with NumPy, before any solve
+    return ThreadpoolController()
 
 
 def _blas_single_thread():
@@ -213,10 +215,10 @@ def _kernel_data(problem: P1Problem, engine: str):
         raise InvalidArgumentError(f"engine must be one of {ENGINES}, got {engine!r}")
     if engine == "numpy":
         return None
-    data = p1_kernel.pack_cached(problem)
+    data = compiled.pack_cached(problem)
     if data is None and engine == "compiled":
         raise InvalidArgumentError(
-            f"engine 'compiled' covers the variants {p1_kernel.SUPPORTED_VARIANTS}, not "
+            f"engine 'compiled' covers the variants {compiled.SUPPORTED_VARIANTS}, not "
             f"{problem.variant!r}; use engine='numpy' or 'auto'")
     return data
 
@@ -251,7 +253,7 @@ def _solve_p1_batch(problem, optimizer, settings, seeds, initial, options, engin
         from .baseline import solve_scipy
 
         if data is not None:
-            p1_kernel.warm_up(data)
+            compiled.warm_up(data)
         t0 = time.perf_counter()
         z, meta = solve_scipy(problem, settings, seed_list, initial, data=data)
         return _results(problem, z, meta, seed_list, time.perf_counter() - t0, optimizer,
@@ -261,9 +263,7 @@ def _solve_p1_batch(problem, optimizer, settings, seeds, initial, options, engin
     if not isinstance(opt, DEOptions):
         raise InvalidArgumentError(f"options must be a DEOptions, got {type(opt).__name__}")
     if data is not None:
-        warm_up(data, settings, opt)
-        if opt.polish:
-            p1_kernel.warm_up(data)
+        compiled.warm_up(data, settings, opt)
     t0 = time.perf_counter()
     rngs = [np.random.default_rng(s) for s in seed_list]
     lo, hi = problem.decision_bounds()
@@ -271,7 +271,8 @@ def _solve_p1_batch(problem, optimizer, settings, seeds, initial, options, engin
         core = de_minimize(_BatchObjective(problem), lo, hi, settings, rngs, options=opt,
                            initial=initial)
     else:
-        core = de_minimize_p1(data, lo, hi, settings, rngs, options=opt, initial=initial)
+        core = compiled.de_minimize_p1(data, lo, hi, settings, rngs, options=opt,
+                                       initial=initial)
     z = core.x.copy()
     evals = core.evaluations.copy()
     polished = np.zeros(n, dtype=bool)

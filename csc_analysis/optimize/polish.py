@@ -24,9 +24,9 @@ from collections.abc import Callable
 import numpy as np
 from scipy.optimize import minimize
 
-from ..model import p1_kernel
 from ..model.design import CONSTRAINTS, P1Problem, evaluate_decisions
-from ..model.p1_kernel import KernelData
+from . import compiled
+from .compiled import KernelData
 
 _STEP = 1e-7    # forward-difference step in the unit box
 _MARGIN = 1e-9  # SLSQP meets constraints only to ~1e-10: aim this far inside
@@ -101,16 +101,16 @@ def _slsqp(request: Request, lo, hi, scales, z0, max_iter: int) -> tuple[np.ndar
 
 def compiled_request(data: KernelData, i: int = 0) -> Request:
     """A :data:`Request` for instance ``i`` through the compiled scorer
-    (:mod:`csc_analysis.model.p1_kernel`)."""
-    args = p1_kernel.instance_args(data, i)
-    first = p1_kernel.RES0
+    (:mod:`.compiled`)."""
+    args = compiled.instance_args(data, i)
+    first = compiled.RES0
 
     def request(pts):
         pts = np.ascontiguousarray(pts, dtype=float)
-        out = np.empty((pts.shape[0], p1_kernel.N_OUT))
-        p1_kernel.score_instance(pts, *args, out)
-        return (out[:, p1_kernel.COST], out[:, first:first + len(CONSTRAINTS)],
-                out[:, p1_kernel.VIOLATION])
+        out = np.empty((pts.shape[0], compiled.N_OUT))
+        compiled.score_instance(pts, args, out)
+        return (out[:, compiled.COST], out[:, first:first + len(CONSTRAINTS)],
+                out[:, compiled.VIOLATION])
 
     return request
 
@@ -119,7 +119,7 @@ def polish_point(problem: P1Problem, z0: np.ndarray, max_iter: int = 50,
                  data: KernelData | None = None) -> tuple[np.ndarray, int]:
     """Refine a feasible decision vector ``z0`` (D,) of the single-instance ``problem``.
 
-    ``data``: the problem packed for the compiled scorer (:func:`p1_kernel.pack`); without
+    ``data``: the problem packed for the compiled scorer (:func:`compiled.pack`); without
     it every evaluation goes through :func:`evaluate_decisions`.
 
     Returns
