@@ -147,6 +147,31 @@ def test_resume_after_partial_run_recomputes_nothing(tmp_path):
     assert again.computed_chunks == 0
 
 
+def test_ctrl_c_during_a_chunk_write_waits_for_the_file(tmp_path, monkeypatch):
+    # Ctrl-C arriving inside the NetCDF write would leave xarray's file lock held (the
+    # process then hangs in the close): the store holds the signal until the chunk is in
+    # place, then raises KeyboardInterrupt
+    g = make_grid({"control.rho": [0.999]}, BASE, {"chunk_size": 1, "bounds": False})
+    st = SweepStore.open(tmp_path / "s", g)
+    ds = compute_chunk(ChunkTask(g, 0, g.chunks()[0]))
+    real = xr.Dataset.to_netcdf
+
+    def interrupted_write(self, *args, **kwargs):
+        signal.raise_signal(signal.SIGINT)  # Ctrl-C in the middle of the write
+        time.sleep(0.01)                     # ... delivered while the write runs
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(xr.Dataset, "to_netcdf", interrupted_write)
+    with pytest.raises(KeyboardInterrupt):
+        st.write_chunk(0, ds)
+    assert st.finished() == {0}
+    assert not list((tmp_path / "s" / "chunks").glob(".tmp-*"))
+    monkeypatch.undo()
+    with xr.open_dataset(st.chunk_path(0)) as written:
+        _identical(written.load(), ds)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
 def _start_and_interrupt(cmd, chunks: Path, at_least: int, sig: int, log: Path) -> int:
     """Start the sweep, wait until ``at_least`` chunk files exist, send ``sig``; return the
     exit status."""

@@ -14,9 +14,12 @@ mixed with any other (:class:`~csc_analysis.errors.StoreError`).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
+import signal
+import threading
 import time
 from pathlib import Path
 
@@ -127,19 +130,42 @@ class SweepStore:
         return out
 
     def write_chunk(self, chunk_id: int, ds: xr.Dataset) -> Path:
-        """Persist one finished chunk atomically."""
+        """Persist one finished chunk atomically; Ctrl-C waits until the file is in place."""
         final = self.chunk_path(chunk_id)
         tmp = final.with_name(f".tmp-{final.name}-{os.getpid()}")
-        ds.to_netcdf(tmp, engine="netcdf4")
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, final)
+        with _interrupts_deferred():
+            ds.to_netcdf(tmp, engine="netcdf4")
+            with open(tmp, "rb") as fh:
+                os.fsync(fh.fileno())
+            os.replace(tmp, final)
         return final
 
     # -- reading ----------------------------------------------------------------------
     def load(self) -> xr.Dataset:
         """Every finished point, on the grid's dimensions (unfinished points are NaN)."""
         return assemble(self.path, self.grid, self.meta)
+
+
+@contextlib.contextmanager
+def _interrupts_deferred():
+    """Hold SIGINT (Ctrl-C) until the block ends, then deliver it to the previous handler.
+
+    A KeyboardInterrupt raised inside xarray's NetCDF write leaves xarray's (non-reentrant)
+    file lock held, and the close that follows waits on that lock forever: the process hangs
+    instead of stopping. Only the main thread can set signal handlers; elsewhere the block
+    runs as it is.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    received: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if received:
+            signal.raise_signal(signal.SIGINT)
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
