@@ -100,6 +100,15 @@ def check_probability(name: str, value: Any) -> np.ndarray:
     return check_in_range(name, value, 0.0, 1.0)
 
 
+def check_tolerance(name: str, value: Any, high: float = 1.0) -> float:
+    """A relative tolerance in the open interval (0, ``high``), default (0, 1).
+
+    A tolerance of 0 can never be met and one of ``high`` or more is met before any work is
+    done: both are refused rather than silently accepted.
+    """
+    return float(check_in_range(name, value, 0.0, high, low_open=True, high_open=True))
+
+
 def check_positive_int(name: str, value: Any) -> int:
     """A positive integer (bool is refused; 6.0 is accepted as 6, 6.5 is not)."""
     if isinstance(value, bool):

@@ -49,7 +49,17 @@ def test_bound_table_and_errors(capsys):
         capsys.readouterr().err
 
 
-@pytest.mark.parametrize("flag", ["--rho", "--tol"])
-def test_bad_positive_options(capsys, flag):
-    assert main(["bound", "--loss", "0.2", flag, "-1"]) == 2
-    assert "must be > 0" in capsys.readouterr().err
+def test_bad_rho(capsys):
+    assert main(["bound", "--loss", "0.2", "--rho", "-1"]) == 2
+    assert "--rho must be > 0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("tol", ["3", "1e308", "1", "0", "-1", "nan", "inf"])
+def test_tolerance_outside_the_open_unit_interval_is_refused(capsys, tol):
+    """A bisection tolerance of 1 or more is met before any work; 0 never: both refused."""
+    assert main(["bound", "--loss", "0.2", "--tol", tol, "--json"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("csc bound: error: --tol must ")
+    assert ("lie in (0, 1)" in err[0]) or ("finite" in err[0])

@@ -56,3 +56,12 @@ def test_agv_at_the_papers_loss(table2):
 def test_above_the_critical_loss_raises():
     with pytest.raises(NotStabilizableError, match="critical loss"):
         loss_aware_gain([[2.0]], [[1.0]], [[1.0]], [[1.0]], 0.3)  # eps a^2 = 1.2 >= 1
+
+
+@pytest.mark.parametrize("name", ["tol", "residual_tol"])
+@pytest.mark.parametrize("value", [0.0, 1.0, 3.0, -1e-9])
+def test_tolerances_must_lie_in_the_open_unit_interval(table2, name, value):
+    pl = table2.plant
+    with pytest.raises(ValueError, match=rf"{name} must lie in \(0, 1\), got"):
+        loss_aware_gain(pl.a_tilde, pl.b_tilde, table2.weights.q, table2.weights.r, 0.3,
+                        **{name: value})

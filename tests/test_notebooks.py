@@ -18,6 +18,13 @@ NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.i
 EXPECTED = ("01_paper_reproduction", "02_derivations_and_errata", "03_bounds_vs_de",
             "04_sensitivity_maps", "05_queue_model")
 
+# Limits that turn a stall into a failure with a stack dump instead of idling. The slowest
+# fast-mode cell takes about 15 s on a quiet 2-core machine and 40 s on a loaded one.
+CELL_TIMEOUT_S = 120      # nbclient: one cell, from execute_request to execute_reply
+STARTUP_TIMEOUT_S = 60    # nbclient: the kernel's first kernel_info_reply
+IOPUB_TIMEOUT_S = 30      # nbclient: the outputs and the idle status after the reply
+NOTEBOOK_TIMEOUT_S = 300  # pytest-timeout: the whole notebook (the suite's default is 120 s)
+
 
 def test_notebooks_present():
     have = {p.stem for p in NOTEBOOKS}
@@ -34,6 +41,7 @@ def test_notebook_outputs_are_stripped(path):
             assert cell.execution_count is None, f"{path.name} cell {i} has an execution count"
 
 
+@pytest.mark.timeout(NOTEBOOK_TIMEOUT_S)
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_executes_without_error(path, tmp_path, monkeypatch):
     monkeypatch.setenv("CSC_FAST", "1")
@@ -42,8 +50,10 @@ def test_notebook_executes_without_error(path, tmp_path, monkeypatch):
     monkeypatch.setenv("CSC_REPRO_OUT", str(tmp_path))
     monkeypatch.setenv("PYTHONWARNINGS", "ignore::DeprecationWarning")
     nb = nbformat.read(path, as_version=4)
-    client = nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
-                                     resources={"metadata": {"path": str(tmp_path)}})
+    client = nbclient.NotebookClient(
+        nb, kernel_name="python3", timeout=CELL_TIMEOUT_S, startup_timeout=STARTUP_TIMEOUT_S,
+        iopub_timeout=IOPUB_TIMEOUT_S, raise_on_iopub_timeout=True, shutdown_kernel="immediate",
+        resources={"metadata": {"path": str(tmp_path)}})
     client.execute()  # raises CellExecutionError with the cell and traceback on error
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs
               if o.get("output_type") == "error"]

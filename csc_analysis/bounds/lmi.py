@@ -83,7 +83,13 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 
-from ..validation import check_matrix, check_positive, check_probability, check_square
+from ..validation import (
+    check_matrix,
+    check_positive,
+    check_probability,
+    check_square,
+    check_tolerance,
+)
 from ._solver import DEFAULT_SOLVER, SolverOptions, solve
 from .mean_square import _operator, _rate
 
@@ -430,7 +436,7 @@ def best_rate(a_tilde, b_tilde, loss: float, *, tol: float = 1e-6, max_iter: int
     ----------
     a_tilde, b_tilde : the discrete plant (A~, B~), shapes (n, n), (n, m).
     loss : eps in [0, 1].
-    tol : stop when the certified bracket is narrower than ``tol * max(1, upper)``.
+    tol : stop when the certified bracket is narrower than ``tol * max(1, upper)``; in (0, 1).
     max_iter : at most this many LMI solves.
     polish : refine each new best gain by Nelder-Mead on the exact rate.
     initial_gain : a gain to start from (polished first; e.g. the answer at a nearby loss).
@@ -444,7 +450,7 @@ def best_rate(a_tilde, b_tilde, loss: float, *, tol: float = 1e-6, max_iter: int
     trouble), ``unverified`` when no gain could be certified.
     """
     eps = float(check_probability("loss", loss))
-    check_positive("tol", tol)
+    check_tolerance("tol", tol)
     lmi = lmi or RateLMI(a_tilde, b_tilde, options)
     a_t, b_t = lmi.a_tilde, lmi.b_tilde
     lower, lower_source = analytic_rate_lower_bound(a_t, b_t, eps)
@@ -523,7 +529,7 @@ def max_tolerable_loss(a_tilde, b_tilde, rho: float, *, tol: float = 1e-6,
     single input they are tight and solver claims only steer the search).
     """
     rho = float(check_positive("rho", rho))
-    check_positive("tol", tol)
+    check_tolerance("tol", tol)
     lmi = lmi or RateLMI(a_tilde, b_tilde, options)
     a_t, b_t = lmi.a_tilde, lmi.b_tilde
     upper, upper_source = _analytic_loss_upper(a_t, b_t, rho)

@@ -25,7 +25,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import NotStabilizableError
-from ..validation import check_matrix, check_probability, check_square, check_symmetric_psd
+from ..validation import (
+    check_matrix,
+    check_probability,
+    check_square,
+    check_symmetric_psd,
+    check_tolerance,
+)
 from .mean_square import _rate
 
 
@@ -64,7 +70,9 @@ def loss_aware_gain(a_tilde, b_tilde, q, r, loss: float, *, tol: float = 1e-13,
     a_tilde, b_tilde : the discrete plant (A~, B~).
     q, r : the weights Q (PSD, n x n) and R (PD, m x m) of ``ControlCost``.
     loss : eps in [0, 1] (at eps = 1 no command arrives; a solution exists only for stable A~).
-    tol : stop when the relative change of P falls below ``tol``.
+    tol : stop when the relative change of P falls below ``tol``; in (0, 1).
+    residual_tol : the largest accepted relative residual of the modified Riccati equation;
+        in (0, 1).
 
     Raises
     ------
@@ -78,6 +86,8 @@ def loss_aware_gain(a_tilde, b_tilde, q, r, loss: float, *, tol: float = 1e-13,
     q = check_symmetric_psd("q", q, n)
     r = check_symmetric_psd("r", np.atleast_2d(r), b_t.shape[1], definite=True)
     eps = float(check_probability("loss", loss))
+    check_tolerance("tol", tol)
+    check_tolerance("residual_tol", residual_tol)
     keep = 1.0 - eps
     p = q.copy()
     it = 0

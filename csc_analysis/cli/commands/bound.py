@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ...model.design import P1Problem
-from ...validation import check_positive, check_probability
+from ...validation import check_positive, check_probability, check_tolerance
 from ..common import (
     add_scenario_arguments,
     gain_matrix,
@@ -28,7 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="target mean-square rate: adds max_loss, the largest tolerable loss")
     p.add_argument("--gain", type=parse_gain, default=None, metavar="K1,K2,...",
                    help="a gain K (row-major): adds its exact rate and Theorem 4's bound")
-    p.add_argument("--tol", type=float, default=1e-6, help="bisection tolerance (default 1e-6)")
+    p.add_argument("--tol", type=float, default=1e-6,
+                   help="relative bisection tolerance of the certified brackets, in (0, 1) "
+                        "(default 1e-6)")
 
 
 def bound(args: argparse.Namespace) -> dict:
@@ -36,7 +38,7 @@ def bound(args: argparse.Namespace) -> dict:
     from ...bounds.theorem4 import conservatism
 
     eps = float(check_probability("--loss", args.loss))
-    tol = float(check_positive("--tol", args.tol))
+    tol = check_tolerance("--tol", args.tol)
     sc = scenario_from_args(args)
     a_t, b_t = sc.plant.a_tilde, sc.plant.b_tilde
     br = best_rate(a_t, b_t, eps, tol=tol)
