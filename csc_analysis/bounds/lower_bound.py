@@ -37,7 +37,9 @@ eps_min would not be a relaxation). The relaxation keeps (``kept_constraints``):
 * ``P1c`` at X^_0 in the convex form above;
 * ``P1b``, ``P1d``, ``P1e`` and Theorem 1's domain only through ``eps >= eps_min``.
 
-It is a convex QCQP (second-order cones), solved by Clarabel; the value reported is the
+It is a convex QCQP (second-order cones), compiled once per plant, weights, horizon and
+variant with cvxpy Parameters (DPP; :class:`RelaxationProgram`) and re-solved by Clarabel
+for each instance; the value reported is the
 solver's optimum minus ``1e-7`` relative (its duality-gap tolerance), in the cost's units.
 If the relaxation is infeasible, so is P1 (this rests on the solver's infeasibility claim;
 ``floor_at_eps_min`` is the analytic check of
@@ -92,7 +94,8 @@ def _sqrt_psd(a):
 
 def p1_lower_bound(problem: P1Problem, *, instance: int = 0, split: SplitResult | None = None,
                    keep_convergence: bool = True,
-                   options: SolverOptions = DEFAULT_SOLVER) -> LowerBound:
+                   options: SolverOptions = DEFAULT_SOLVER,
+                   program: RelaxationProgram | None = None) -> LowerBound:
     """A convex relaxation of P1 whose value is at most J* (module docstring).
 
     Parameters
@@ -101,9 +104,11 @@ def p1_lower_bound(problem: P1Problem, *, instance: int = 0, split: SplitResult 
     instance : which instance of a batched problem.
     split : a precomputed :func:`~csc_analysis.bounds.bandwidth.optimal_split` for it.
     keep_convergence : keep the convex part of ``P1c`` (True) or drop it.
+    options : solver attempts.
+    program : a compiled :class:`RelaxationProgram` for this plant (default: the cached
+        one of :func:`relaxation_program`; the relaxation is never rebuilt per instance).
     """
     prob = problem.instance(instance) if problem.n_instances > 1 else problem
-    cf = closed_form(prob.variant)
     split = split or optimal_split(prob)
     nan = float("nan")
     kept = KEPT_CONSTRAINTS if keep_convergence else (KEPT_CONSTRAINTS[0], KEPT_CONSTRAINTS[2])
@@ -117,48 +122,101 @@ def p1_lower_bound(problem: P1Problem, *, instance: int = 0, split: SplitResult 
     if not eps_min < 1.0:
         raise InvalidArgumentError(f"the least achievable loss must be < 1 for this bound, "
                                    f"got eps_min = {eps_min:g}")
-    a_t, b_t, n, m, hor = prob.a_tilde, prob.b_tilde, prob.n_states, prob.n_inputs, prob.horizon
     x0 = prob.estimate[0]
     rho = float(prob.rho[0])
-    p = prob.p_lyapunov
     scale = float(np.linalg.norm(x0))
-    floor = float(gain_independent_rate_floor(x0, eps_min, a_t, b_t, p)) if scale > 0 else nan
+    floor = (float(gain_independent_rate_floor(x0, eps_min, prob.a_tilde, prob.b_tilde,
+                                               prob.p_lyapunov)) if scale > 0 else nan)
     if scale == 0:
-        return LowerBound(0.0, "optimal", kept, eps_min, eps_min, np.zeros((hor, m)),
-                          np.zeros((hor + 1, n)), nan, split, "X^_0 = 0: J = 0")
-    xn = x0 / scale
-    q_h, r_h, pf_h, p_h = (_sqrt_psd(prob.q), _sqrt_psd(prob.r), _sqrt_psd(prob.p_terminal),
-                           _sqrt_psd(p))
-    w_f = 0.5 if cf == "printed" else 1.0
-    x = cp.Variable((hor + 1, n), name="X")
-    v = cp.Variable((hor, m), name="v")
-    e = cp.Variable(name="eps")
-    c_r = 1.0 / (1.0 - eps_min) ** 2
-    cost = (cp.sum_squares(x[:hor] @ q_h.T) + c_r * cp.sum_squares(v @ r_h.T)
-            + w_f * cp.sum_squares(pf_h @ x[hor]))
-    cons = [x[0] == xn, x[1:] == x[:hor] @ a_t.T + v @ b_t.T, e >= eps_min, e <= 1.0]
-    if keep_convergence:
-        ax = a_t @ xn
-        m_in = prob.b_continuous if cf == "printed" else b_t
-        e0 = float(_quantization_error_power(prob.box_lower[0], prob.box_upper[0],
-                                             prob.bits[0]))
-        va, vx = float(ax @ p @ ax), float(xn @ p @ xn)
-        cons.append(e * va + cp.quad_over_lin(p_h @ (x[1] - e * ax), 1.0 - e)
-                    + (e0 / scale**2) * cp.quad_over_lin(p_h @ m_in @ v[0], 1.0 - e)
-                    <= rho * vx)
-    prob_cvx = cp.Problem(cp.Minimize(cost), cons)
-    out = solve(prob_cvx, options)
-    if out.status == "infeasible":
+        return LowerBound(0.0, "optimal", kept, eps_min, eps_min,
+                          np.zeros((prob.horizon, prob.n_inputs)),
+                          np.zeros((prob.horizon + 1, prob.n_states)), nan, split,
+                          "X^_0 = 0: J = 0")
+    program = program or relaxation_program(prob, keep_convergence)
+    e0 = float(_quantization_error_power(prob.box_lower[0], prob.box_upper[0], prob.bits[0]))
+    status, value, reason = program.solve(x0 / scale, rho, eps_min, e0 / scale**2, options)
+    if status == "infeasible":
         return LowerBound(float("inf"), "infeasible", kept, eps_min, nan, None, None, floor,
-                          split, f"the relaxation is infeasible, hence P1 is ({out.reason}); "
+                          split, f"the relaxation is infeasible, hence P1 is ({reason}); "
                           f"gain-independent floor at eps_min: {floor:.6g} vs rho = {rho:g}")
-    if out.status != "optimal":
-        return LowerBound(nan, "unknown", kept, eps_min, nan, None, None, floor, split,
-                          out.reason)
-    value = scale**2 * out.value * (1.0 - 1e-7)
-    return LowerBound(float(value), "optimal", kept, eps_min, float(e.value),
-                      scale * np.asarray(v.value), scale * np.asarray(x.value), floor, split,
-                      out.reason)
+    if status != "optimal":
+        return LowerBound(nan, "unknown", kept, eps_min, nan, None, None, floor, split, reason)
+    return LowerBound(float(scale**2 * value * (1.0 - 1e-7)), "optimal", kept, eps_min,
+                      float(program.e.value), scale * np.asarray(program.v.value),
+                      scale * np.asarray(program.x.value), floor, split, reason)
+
+
+class RelaxationProgram:
+    """The relaxation of the module docstring, compiled once (cvxpy Parameters, DPP) for
+    a plant, weights, horizon and variant; :meth:`solve` sets the per-instance data
+    (the normalised estimate ``X^_0/|X^_0|``, rho, eps_min and ``E_0/|X^_0|^2``) and
+    re-solves without recompiling. Build it with :func:`relaxation_program` (cached)."""
+
+    def __init__(self, prob: P1Problem, keep_convergence: bool = True) -> None:
+        cf = closed_form(prob.variant)
+        a_t, b_t, n, m, hor = (prob.a_tilde, prob.b_tilde, prob.n_states, prob.n_inputs,
+                               prob.horizon)
+        p = prob.p_lyapunov
+        self._a, self._p = a_t, p
+        q_h, r_h, pf_h, p_h = (_sqrt_psd(prob.q), _sqrt_psd(prob.r),
+                               _sqrt_psd(prob.p_terminal), _sqrt_psd(p))
+        w_f = 0.5 if cf == "printed" else 1.0
+        self.x = cp.Variable((hor + 1, n), name="X")
+        self.v = cp.Variable((hor, m), name="v")
+        self.e = cp.Variable(name="eps")
+        self.xn = cp.Parameter(n, name="x0_normalised")
+        self.eps_min = cp.Parameter(name="eps_min")
+        self.c_r = cp.Parameter(nonneg=True, name="one_over_one_minus_eps_min_squared")
+        self.va = cp.Parameter(nonneg=True, name="A_x0_P_norm_squared")
+        self.rhs = cp.Parameter(name="rho_x0_P_norm_squared")
+        self.e0s = cp.Parameter(nonneg=True, name="E0_over_x0_norm_squared")
+        cost = (cp.sum_squares(self.x[:hor] @ q_h.T) + self.c_r * cp.sum_squares(self.v @ r_h.T)
+                + w_f * cp.sum_squares(pf_h @ self.x[hor]))
+        cons = [self.x[0] == self.xn, self.x[1:] == self.x[:hor] @ a_t.T + self.v @ b_t.T,
+                self.e >= self.eps_min, self.e <= 1.0]
+        if keep_convergence:
+            m_in = prob.b_continuous if cf == "printed" else b_t
+            ax = a_t @ self.xn
+            cons.append(self.e * self.va
+                        + cp.quad_over_lin(p_h @ (self.x[1] - self.e * ax), 1.0 - self.e)
+                        + self.e0s * cp.quad_over_lin(p_h @ m_in @ self.v[0], 1.0 - self.e)
+                        <= self.rhs)
+        self.problem = cp.Problem(cp.Minimize(cost), cons)
+        if not self.problem.is_dcp(dpp=True):  # pragma: no cover - a programming error
+            raise RuntimeError("the P1 relaxation is not DPP")
+
+    def solve(self, xn, rho: float, eps_min: float, e0_scaled: float,
+              options: SolverOptions = DEFAULT_SOLVER) -> tuple[str, float, str]:
+        """Set the Parameters and solve; returns (status, value, solver reason)."""
+        xn = np.asarray(xn, float)
+        ax = self._a @ xn
+        self.xn.value = xn
+        self.eps_min.value = float(eps_min)
+        self.c_r.value = 1.0 / (1.0 - float(eps_min)) ** 2
+        self.va.value = float(ax @ self._p @ ax)
+        self.rhs.value = float(rho) * float(xn @ self._p @ xn)
+        self.e0s.value = float(e0_scaled)
+        out = solve(self.problem, options)
+        return out.status, float(out.value) if out.status == "optimal" else float("nan"), \
+            out.reason
+
+
+_PROGRAMS: dict[tuple, RelaxationProgram] = {}
+
+
+def relaxation_program(prob: P1Problem, keep_convergence: bool = True) -> RelaxationProgram:
+    """The compiled :class:`RelaxationProgram` for this instance's plant, weights, horizon
+    and variant (cached per process: the key holds every array the program is built on)."""
+    cf = closed_form(prob.variant)
+    arrays = (prob.a_tilde, prob.b_tilde, prob.b_continuous, prob.q, prob.r, prob.p_terminal,
+              prob.p_lyapunov)
+    key = (cf, int(prob.horizon), bool(keep_convergence),
+           *(np.ascontiguousarray(a, float).tobytes() for a in arrays))
+    if key not in _PROGRAMS:
+        if len(_PROGRAMS) > 16:
+            _PROGRAMS.clear()
+        _PROGRAMS[key] = RelaxationProgram(prob, keep_convergence)
+    return _PROGRAMS[key]
 
 
 def optimality_gap(cost: float, lower_bound: LowerBound | float) -> float:

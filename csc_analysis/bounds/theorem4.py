@@ -115,3 +115,55 @@ def conservatism(problem: P1Problem, gain, loss: float, *, instance: int = 0,
     exact = float(_rate(a_t, b_t, k, np.asarray(eps)))
     best = best or best_rate(a_t, b_t, eps)
     return Conservatism(k, eps, x0, f_e, at_state, homog, dirs, exact, best, exact < 1.0)
+
+
+@dataclass(frozen=True)
+class DirectionScan:
+    """Result of :func:`direction_scan`, one entry per instance (``kind = "bound"``):
+    Theorem 4's bound at the estimate (``at_state``) and its maximum over the random
+    directions (``worst``), per variant, each of shape (I,) [dimensionless]."""
+
+    at_state: dict[str, np.ndarray]
+    worst: dict[str, np.ndarray]
+    n_directions: int
+    kind: str = "bound"
+
+
+def direction_scan(problem: P1Problem, gains, losses, seeds, *,
+                   n_directions: int = 256) -> DirectionScan:
+    """:func:`conservatism`'s direction scan for every instance of a batched problem at
+    once (one array program; no LMI): instance i uses gain ``gains[i]``, loss
+    ``losses[i]`` and the directions drawn from ``numpy.random.default_rng(seeds[i])``
+    exactly as :func:`conservatism` draws them, so the numbers agree with it.
+
+    Parameters
+    ----------
+    problem : a :class:`~csc_analysis.model.design.P1Problem` of I instances.
+    gains : K per instance, shape (I, m, n).
+    losses : eps_c per instance in [0, 1], shape (I,).
+    seeds : one integer seed per instance.
+    """
+    n_dir = check_positive_int("n_directions", n_directions)
+    i_n, n, m = problem.n_instances, problem.n_states, problem.n_inputs
+    k = check_matrix("gains", np.reshape(as_float_array("gains", gains), (i_n * m, n)),
+                     (i_n * m, n)).reshape(i_n, m, n)
+    eps = np.asarray(check_probability("losses", losses), float).reshape(i_n)
+    seeds = np.asarray(seeds).reshape(i_n)
+    a_t, b_t, p = problem.a_tilde, problem.b_tilde, problem.p_lyapunov
+    x0 = problem.estimate                                        # (I, n)
+    tau = np.broadcast_to(_delay_steps(problem.d_max_s, problem.sample_time_s), (i_n,))
+    v0 = np.einsum("ij,jk,ik->i", x0, p, x0)
+    d = np.stack([np.random.default_rng(int(s)).standard_normal((n_dir, n)) for s in seeds])
+    d = d * np.sqrt(v0[:, None] / np.einsum("bij,jk,bik->bi", d, p, d))[..., None]
+    at_state, worst = {}, {}
+    lo, hi, bits = problem.box_lower, problem.box_upper, problem.bits
+    for v in ("printed", "derived"):
+        fe = np.array([float(_estimation_error_bound(a_t, b_t, k[i], np.asarray(eps[i]), lo[i],
+                                                      hi[i], bits[i], tau[i], v))
+                       for i in range(i_n)])
+        at_state[v] = np.asarray(rate_bound(x0, k, eps, fe, a_t, b_t, problem.b_continuous, p,
+                                            v), float)
+        rb = rate_bound(d, k[:, None], eps[:, None], fe[:, None], a_t, b_t,
+                        problem.b_continuous, p, v)
+        worst[v] = np.asarray(rb, float).max(axis=1)
+    return DirectionScan(at_state, worst, n_dir)

@@ -5,8 +5,10 @@ LQ gain with the loss-minimising split found by a 97-point search along the budg
 its cost J, split, loss eps_c, residuals, feasibility and binding constraint (``P1``),
 Theorem 4's bound at the estimate (``rhoTheorem``), the exact mean-square rate of the
 design's gain, the certified best mean-square rate over all linear gains at that loss and
-the largest loss tolerable at rate rho (LMIs), the lower bound on P1 and the DE's certified
-gap, and optionally a short Monte-Carlo summary. Every variable carries its units and its
+the largest loss tolerable at rate rho (LMIs, bisected once per plant on a loss grid and
+bracketed per point: :mod:`csc_analysis.bounds.loss_table`), the lower bound on P1 (one
+compiled relaxation per plant, one least-loss split per scenario up to rho) and the DE's
+certified gap, and optionally a short Monte-Carlo summary. Every variable carries its units and its
 ``kind`` (``exact``, ``bound`` or ``estimate``) in :data:`VARIABLES`.
 """
 
@@ -48,12 +50,12 @@ VARIABLES: dict[str, tuple[str, str, str]] = {
     "theorem4_printed": ("1", "bound", "Theorem 4's bound as printed (B instead of B~) at the "
                          "estimate"),
     "best_rate_lower": ("1", "bound", "certified best mean-square rate over all linear "
-                        "gains at the design's loss (LMI bisection), lower end"),
+                        "gains at the design's loss (loss-table bracket), lower end"),
     "best_rate_upper": ("1", "bound", "certified best mean-square rate over all linear gains "
                         "at the design's loss, upper end (an upper bound on the best rate, "
                         "reached by a gain whose certificate was re-checked)"),
     "max_loss_lower": ("1", "bound", "largest loss at which some gain has mean-square "
-                       "rate <= rho (LMI bisection), lower end"),
+                       "rate <= rho (loss-table bracket), lower end"),
     "max_loss_upper": ("1", "bound", "largest loss at which some gain has mean-square rate "
                        "<= rho, upper end (no gain reaches rho above it)"),
     "lower_bound": ("1", "bound", "lower bound on J* of P1 (convex relaxation)"),
@@ -126,55 +128,83 @@ def _ms_rate(problem, gain, loss):
                       dtype=float)
 
 
+_TABLES: dict[bytes, object] = {}
+_SPLITS: dict[str, object] = {}
+_MAX_LOSS: dict[tuple[int, float], tuple[float, float]] = {}
+
+
+def loss_table_for(problem: P1Problem):
+    """The :func:`~csc_analysis.bounds.loss_table.loss_table` of this plant, built once per
+    process (keyed by the bytes of A~ and B~) and reused by every chunk that runs here."""
+    from ..bounds.loss_table import loss_table
+
+    key = np.ascontiguousarray(problem.a_tilde).tobytes() + b"|" + \
+        np.ascontiguousarray(problem.b_tilde).tobytes()
+    if key not in _TABLES:
+        if len(_TABLES) > 8:
+            _TABLES.clear()
+            _MAX_LOSS.clear()
+        _TABLES[key] = loss_table(problem.a_tilde, problem.b_tilde)
+    return _TABLES[key]
+
+
 def _certified(problem, loss, rho):
-    """Certified best rate at each loss and largest loss at each rho (LMI bisection).
+    """Certified best rate at each loss and largest loss at each rho, from the plant's
+    loss table (:mod:`csc_analysis.bounds.loss_table`): brackets that rest on the LMI
+    bisection at the table's nodes, monotonicity in the loss, and gains re-certified at
+    the point. An end that rests on no verified gain is NaN."""
+    from ..bounds.loss_table import best_rate_bracket, max_loss_bracket
 
-    The end of an interval that rests on a gain (the rate's upper end, the loss's lower
-    end) is kept only when that gain's certificate was verified outside the solver.
-    """
-    from ..bounds import lmi
-
-    n = loss.size
-    best = np.full((n, 2), np.nan)
-    tol = np.full((n, 2), np.nan)
-    objs: list = [None] * n
-    compiled = lmi.RateLMI(problem.a_tilde, problem.b_tilde)
-    for i in range(n):
-        r = lmi.best_rate(problem.a_tilde, problem.b_tilde, float(loss[i]), lmi=compiled)
-        objs[i] = r
-        lo, hi = (float(x) for x in r.rate_interval)
-        best[i] = lo, (hi if r.certificate_verified else np.nan)
-    cache: dict[float, tuple[float, float]] = {}
-    for i in range(n):
-        key = float(rho[i])
-        if key not in cache:
-            r = lmi.max_tolerable_loss(problem.a_tilde, problem.b_tilde, key, lmi=compiled)
-            lo, hi = (float(x) for x in r.loss_interval)
-            cache[key] = ((lo if r.certificate_verified else np.nan), hi)
-        tol[i] = cache[key]
-    return best, tol, objs
+    table = loss_table_for(problem)
+    b_lo, b_hi = best_rate_bracket(table, loss)
+    rho = np.asarray(rho, float)
+    new = sorted({float(r) for r in rho if (id(table), float(r)) not in _MAX_LOSS})
+    if new:  # once per (plant, rho) per process
+        for r, lo, hi in zip(new, *max_loss_bracket(table, new), strict=True):
+            _MAX_LOSS[(id(table), r)] = (float(lo), float(hi))
+    t_lo = np.array([_MAX_LOSS[(id(table), float(r))][0] for r in rho])
+    t_hi = np.array([_MAX_LOSS[(id(table), float(r))][1] for r in rho])
+    best = np.stack([b_lo, np.where(np.isfinite(b_hi), b_hi, np.nan)], axis=1)
+    return best, np.stack([t_lo, t_hi], axis=1)
 
 
-def _theorem4(problem, gain, loss, best_objs, seeds):
-    """Theorem 4's bound over random directions (bounds.theorem4.conservatism): the
-    worst direction (derived) and the printed bound at the estimate."""
-    from ..bounds.theorem4 import conservatism
+def _theorem4(problem, gain, loss, seeds):
+    """Theorem 4's bound over 256 random directions (bounds.theorem4.direction_scan, the
+    batched form of bounds.theorem4.conservatism): the worst direction (derived) and the
+    printed bound at the estimate."""
+    from ..bounds.theorem4 import direction_scan
 
-    n = loss.size
-    worst, printed = np.full(n, np.nan), np.full(n, np.nan)
-    for i in range(n):
-        c = conservatism(problem, gain[i], float(loss[i]), instance=i, seed=int(seeds[i]),
-                         best=best_objs[i])
-        worst[i] = float(c.directions["derived"].maximum)
-        printed[i] = float(c.bound_at_state["printed"])
-    return worst, printed
+    scan = direction_scan(problem, gain, loss, seeds)
+    return scan.worst["derived"], scan.at_state["printed"]
 
 
-def _lower_bound(problem):
-    from ..bounds.lower_bound import p1_lower_bound
+def _split_key(sc) -> str:
+    """The least-loss split does not depend on rho (P1c is not among its constraints):
+    points that differ only in rho share it."""
+    d = sc.to_dict()
+    d.get("control", {}).pop("rho", None)
+    return repr(d)
 
-    return np.array([float(p1_lower_bound(problem.instance(i)).value)
-                     for i in range(problem.n_instances)])
+
+def _lower_bound(problem, scenarios):
+    """The relaxation's bound per point (compiled once per plant; the least-loss split is
+    computed once per distinct scenario up to rho, without the optional Chernoff bound
+    and 1-D confirmation, which the bound does not use)."""
+    from ..bounds.bandwidth import optimal_split
+    from ..bounds.lower_bound import p1_lower_bound, relaxation_program
+
+    out = np.empty(problem.n_instances)
+    program = None
+    for i, sc in enumerate(scenarios):
+        prob = problem.instance(i)
+        key = _split_key(sc)
+        if key not in _SPLITS:
+            if len(_SPLITS) > 4096:
+                _SPLITS.clear()
+            _SPLITS[key] = optimal_split(prob, chernoff_points=0, confirm=False)
+        program = program or relaxation_program(prob)
+        out[i] = float(p1_lower_bound(prob, split=_SPLITS[key], program=program).value)
+    return out
 
 
 _MC = ("mc_cost", "mc_cost_se", "mc_final_distance", "mc_final_distance_se", "mc_loss",
@@ -247,10 +277,9 @@ def _compute_chunk(task: ChunkTask) -> xr.Dataset:
         data["conservatism"] = data["rate_bound"] / data["ms_rate"]
     nan = np.full(pts.size, np.nan)
     if grid.options.bounds:
-        best, tol, objs = _certified(problem, loss, problem.rho)
-        lb = _lower_bound(problem)
-        worst, printed = _theorem4(problem, design.gain, loss, objs,
-                                   grid.point_seeds(pts, 2))
+        best, tol = _certified(problem, loss, problem.rho)
+        lb = _lower_bound(problem, scenarios)
+        worst, printed = _theorem4(problem, design.gain, loss, grid.point_seeds(pts, 2))
     else:
         best, tol, lb = np.full((pts.size, 2), np.nan), np.full((pts.size, 2), np.nan), nan
         worst, printed = nan, nan
