@@ -136,3 +136,72 @@ def test_cli_report_bad_scheduler_is_exit_2(tmp_path, capsys):
                  "nonsense"]) == 2
     assert "must be an address" in capsys.readouterr().err
     assert not np.any([p.suffix == ".html" for p in tmp_path.rglob("*")])
+
+
+def test_summary_opens_the_page_with_linked_numbered_headlines(report):
+    page = report.path.read_text()
+    assert page.index("id='summary'") < page.index("<section id='scenario'")
+    block = page[page.index("id='summary'"):page.index("</section>", page.index("id='summary'"))]
+    items = re.findall(r"<li>(.*?)</li>", block)
+    assert 5 <= len(items) <= 8 and len(items) == len(report.headlines)
+    ids = set(re.findall(r"id='([^']+)'", page))
+    for h, item in zip(report.headlines, items, strict=True):
+        assert re.search(r"\d", h.text), h.text          # each carries its number
+        assert h.evidence in ids, h.evidence             # ... and a link that resolves
+        assert f"href='#{h.evidence}'" in item
+    # the headline on feasibility is the store's count, not prose
+    ds = open_sweep(report.path.parent / "sweeps" / "main")
+    feas = ds["feasible"].values > 0.5
+    assert any(f"at {int(feas.sum())} of {feas.size} points" in h.text for h in report.headlines)
+
+
+def test_errata_table_is_collapsible_and_page_is_offline(report):
+    page = report.path.read_text()
+    start = page.index("<details id='errata-table'>")
+    assert "<table" in page[start:page.index("</details>", start)]
+    # offline: no resource is fetched from the network
+    assert not re.search(r"(src|href)=['\"](https?:)?//", page)
+
+
+def test_every_map_has_a_reading_computed_from_its_data(report):
+    ds = open_sweep(report.path.parent / "sweeps" / "main")
+    maps = next(s for s in report.sections if s.id == "maps")
+    heat = list(maps.figures)
+    assert all(f.reading for f in heat)
+    page = report.path.read_text()
+    assert page.count("<p class='reading'>") >= len(heat)
+    feas = ds["feasible"].values > 0.5
+    first = next(f for f in heat if f.path.endswith("feasible_rho_dmax.png"))
+    assert first.reading.startswith(f"A feasible design exists at {int(feas.sum())} of "
+                                    f"{feas.size} cells")
+    ms = next(f for f in heat if f.path.endswith("msrate_rho_dmax.png"))
+    vals = ds["ms_rate"].values[feas]
+    if vals.size:
+        assert f"ranges from {vals.min():.4g} to {vals.max():.4g}" in ms.reading
+        assert f"below 1 at {int(np.sum(vals < 1))} of {vals.size} cells" in ms.reading
+
+
+def test_infeasible_cells_are_masked_and_panels_share_one_scale(report):
+    """The plotted arrays themselves: masked exactly at the infeasible cells, one norm."""
+    from csc_analysis.report.maps import NO_FEASIBLE, MapSpec, heatmap
+
+    ds = open_sweep(report.path.parent / "sweeps" / "main")
+    spec = MapSpec("cost", "network.d_max_s", "control.rho", "sensing.bits", log=True)
+    fig = heatmap(ds, spec)
+    images = [ax.images[0] for ax in fig.axes if ax.images]
+    assert len(images) == ds.sizes["sensing.bits"]
+    for k, im in enumerate(images):
+        arr = im.get_array()
+        panel = ds.isel({"sensing.bits": k})
+        infeasible = panel["feasible"].transpose("control.rho", "network.d_max_s").values < 0.5
+        assert np.array_equal(np.ma.getmaskarray(arr) & infeasible, infeasible)
+        cost = panel["cost"].transpose("control.rho", "network.d_max_s").values
+        assert np.array_equal(np.ma.getmaskarray(arr), infeasible | ~np.isfinite(cost))
+    norms = {(im.norm.vmin, im.norm.vmax) for im in images}
+    assert len(norms) == 1                                    # one shared colour scale
+    if (ds["feasible"].values < 0.5).any():
+        labels = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
+        assert NO_FEASIBLE in labels
+    own = heatmap(ds, MapSpec("cost", "network.d_max_s", "control.rho", "sensing.bits",
+                              shared_scale=False))
+    assert "colour scale per panel" in own._suptitle.get_text()

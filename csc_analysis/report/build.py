@@ -10,7 +10,10 @@ reproduction from their stores.
 from __future__ import annotations
 
 import json
+import sys
 import time
+from collections.abc import Callable, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,6 +26,7 @@ from ..sweep.compute import ChunkTask, compute_chunk
 from .html import Section, render
 from .sections import errata_section, queue_section, reproduction_section, scenario_section
 from .sensitivity import bounds_section, maps_section
+from .summary import headlines
 
 
 @dataclass(frozen=True)
@@ -41,9 +45,11 @@ def default_grids(fast: bool) -> ReportGrids:
                   "network.d_max_s": [0.06, 0.08, 0.1], "sensing.bits": [4, 6, 8]},
             extra={"bandwidth_snr": {"network.total_bandwidth_hz": [0.75e6, 1.5e6, 3e6],
                                      "uplink.snr_db": [20.0, 30.0, 40.0]}})
+    # 20 rho x 20 D_c,max x 5 r = 2,000 points; rho log-spaced in 1 - rho from 1e-2 to
+    # 1e-4, so the feasibility edge near Theorem 4's floor (~0.998 at X_0) falls inside
     return ReportGrids(
-        main={"control.rho": [0.99, 0.995, 0.999, 0.9995, 0.9999],
-              "network.d_max_s": np.round(np.linspace(0.06, 0.1, 9), 6).tolist(),
+        main={"control.rho": np.round(1.0 - np.logspace(-2, -4, 20), 8).tolist(),
+              "network.d_max_s": np.round(np.linspace(0.06, 0.1, 20), 6).tolist(),
               "sensing.bits": [4, 5, 6, 7, 8]},
         extra={"bandwidth_snr": {"network.total_bandwidth_hz": [0.5e6, 0.75e6, 1e6, 1.5e6,
                                                                 2e6, 3e6],
@@ -53,18 +59,49 @@ def default_grids(fast: bool) -> ReportGrids:
 
 
 @dataclass(frozen=True)
+class ReportContext:
+    """What an extra section builder gets (:func:`build_report`'s ``extra_sections``)."""
+
+    out: Path
+    scenario: Scenario
+    fast: bool
+    progress: bool
+    workers: int | None
+    scheduler: str | None
+    main: object  # the main sweep's xarray Dataset
+
+
+#: an extra section: called with the :class:`ReportContext`, returns a Section
+SectionBuilder = Callable[[ReportContext], Section]
+
+
+@contextmanager
+def phase(name: str, enabled: bool):
+    """A progress bar on stderr named after a one-step phase of the main job (shows the
+    elapsed time while it runs; nothing on stdout)."""
+    from tqdm.auto import tqdm
+
+    with tqdm(total=1, desc=name, unit="phase", file=sys.stderr, disable=not enabled,
+              dynamic_ncols=True, leave=True) as bar:
+        yield bar
+        bar.update(1)
+
+
+@dataclass(frozen=True)
 class ReportResult:
     """Where the report is, its sections and how long it took."""
 
     path: Path
     sections: tuple[Section, ...]
     seconds: float
+    headlines: tuple = ()
 
 
 def build_report(out: str | Path, *, scenario: Scenario | None = None, fast: bool = False,
                  grids: ReportGrids | None = None, workers: int | None = None,
                  scheduler: str | None = None, progress: bool = False,
-                 thresholds: dict[str, float] | None = None) -> ReportResult:
+                 thresholds: dict[str, float] | None = None,
+                 extra_sections: Sequence[SectionBuilder] = ()) -> ReportResult:
     """Build the HTML report in ``out`` (see the module docstring).
 
     Parameters
@@ -74,14 +111,18 @@ def build_report(out: str | Path, *, scenario: Scenario | None = None, fast: boo
     fast : coarse grids and short Monte Carlo (CI); the same code path.
     grids : the sweeps (default :func:`default_grids`).
     workers, scheduler : run the sweeps on Dask (see :func:`~csc_analysis.sweep.run_sweep`).
-    thresholds : contour levels, keys ``packet_loss`` (default 0.5) and ``rate`` (1.0).
+    progress : progress bars on stderr, one per phase, named after it.
+    thresholds : contour levels, keys ``packet_loss`` (default 0.5), ``rate`` (1.0) and
+        ``gap`` (0.01).
+    extra_sections : builders of further sections (e.g. certification, fleets), placed
+        after the bounds section; their ``data["headlines"]`` feed the summary.
     """
     t0 = time.perf_counter()
     out = Path(out)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     sc = scenario if scenario is not None else preset("table2")
     grids = grids or default_grids(fast)
-    th = {"packet_loss": 0.5, "rate": 1.0} | (thresholds or {})
+    th = {"packet_loss": 0.5, "rate": 1.0, "gap": 0.01} | (thresholds or {})
     options = {"name": "report-main", "chunk_size": 32}
     kw = {"workers": workers, "scheduler": scheduler, "progress": progress}
     main = run_sweep(make_grid(grids.main, sc, options), out / "sweeps" / "main", **kw)
@@ -90,31 +131,40 @@ def build_report(out: str | Path, *, scenario: Scenario | None = None, fast: boo
         r = run_sweep(make_grid(axes, sc, {"name": f"report-{name}", "chunk_size": 32}),
                       out / "sweeps" / name, **kw)
         extra.append((name, r.dataset))
-    base_grid = make_grid({"control.rho": [sc.control.rho]}, sc)
-    base_point = compute_chunk(ChunkTask(base_grid, 0, np.array([0])))
-    base_point = base_point.set_index(point="control.rho").rename(point="control.rho")
-    base_point["done"] = ("control.rho", np.array([True]))
-    sections = [
-        scenario_section(sc, base_point),
-        errata_section(),
-        reproduction_section(sc, out, fast, progress),
-        maps_section(main.dataset, extra, sc, out, th),
-        bounds_section(main.dataset, out),
-        queue_section(sc, fast),
-    ]
+    with phase("base point", progress):
+        base_grid = make_grid({"control.rho": [sc.control.rho]}, sc)
+        base_point = compute_chunk(ChunkTask(base_grid, 0, np.array([0])))
+        base_point = base_point.set_index(point="control.rho").rename(point="control.rho")
+        base_point["done"] = ("control.rho", np.array([True]))
+        scenario_sec = scenario_section(sc, base_point)
+    with phase("errata derivations", progress):
+        errata_sec = errata_section()
+    reproduction_sec = reproduction_section(sc, out, fast, progress)
+    maps_sec = maps_section(main.dataset, extra, sc, out, th, progress=progress)
+    with phase("bounds against DE", progress):
+        bounds_sec = bounds_section(main.dataset, out)
+    ctx = ReportContext(out, sc, fast, progress, workers, scheduler, main.dataset)
+    added = [builder(ctx) for builder in extra_sections]
+    with phase("queue-model check", progress):
+        queue_sec = queue_section(sc, fast)
+    sections = [scenario_sec, errata_sec, reproduction_sec, maps_sec, bounds_sec, *added,
+                queue_sec]
+    heads = headlines(sections)
     seconds = time.perf_counter() - t0
     meta = {"generated_utc": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
             "mode": "fast (CI grids)" if fast else "full", "seconds": seconds}
     title = (f"csc_analysis report: {sc.name} scenario (Meng et al., Communication, Sensing "
              f"and Control integrated Closed-loop System)")
-    (out / "index.html").write_text(render(title, sections, meta))
+    (out / "index.html").write_text(render(title, sections, meta, heads))
     summary = {"title": title, **meta,
+               "summary": [{"text": h.text, "evidence": f"#{h.evidence}"} for h in heads],
                "sweeps": {"main": {"points": main.dataset.attrs["n_points"],
                                    "seconds": main.seconds, "executor": main.executor}}
                | {n: {"points": int(d.attrs["n_points"])} for n, d in extra},
                "sections": [{"id": s.id, "title": s.title, "available": s.available,
                              "missing": s.missing, "findings": list(s.findings),
-                             "figures": [f.path for f in s.figures], "seconds": s.seconds}
+                             "figures": [f.path for f in s.figures],
+                             "readings": [f.reading for f in s.figures], "seconds": s.seconds}
                             for s in sections]}
     (out / "report.json").write_text(json.dumps(to_jsonable(summary), indent=2, allow_nan=False))
-    return ReportResult(out / "index.html", tuple(sections), seconds)
+    return ReportResult(out / "index.html", tuple(sections), seconds, tuple(heads))

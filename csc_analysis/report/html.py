@@ -10,10 +10,27 @@ from .. import __version__
 
 @dataclass(frozen=True)
 class Figure:
-    """An image of the report (path relative to the report folder) and its caption."""
+    """An image of the report (path relative to the report folder), its caption, and an
+    optional one-sentence reading computed from the data (shown under the image)."""
 
     path: str
     caption: str
+    reading: str = ""
+
+    @property
+    def anchor(self) -> str:
+        """The figure's id in the page (for links from the summary)."""
+        return "fig-" + self.path.rsplit("/", 1)[-1].rsplit(".", 1)[0]
+
+
+@dataclass(frozen=True)
+class Headline:
+    """One headline finding of the summary: a sentence with its number, and the anchor
+    (``#id``) of its evidence in the page."""
+
+    text: str
+    evidence: str
+    evidence_label: str = "evidence"
 
 
 @dataclass(frozen=True)
@@ -22,6 +39,8 @@ class Section:
 
     ``available`` is False when the section has nothing to show (no data); ``missing``
     then says why and the page says "section not available" instead of showing content.
+    ``collapsible_body``: the body (long tables) is folded in a ``<details>`` element,
+    ``body_label`` its summary line.
     """
 
     id: str
@@ -33,6 +52,8 @@ class Section:
     missing: str = ""
     seconds: float = 0.0
     data: dict = field(default_factory=dict)
+    collapsible_body: bool = False
+    body_label: str = "table"
 
 
 def esc(x) -> str:
@@ -56,7 +77,9 @@ th{background:#f4f4f4}.findings{background:#f6f9ff;border-left:4px solid #4c72b0
 padding:.5em 1em}.missing{background:#fff4f0;border-left:4px solid #c44e52;padding:.5em 1em}
 figure{margin:1.2em 0}figure img{max-width:100%;border:1px solid #eee}
 figcaption{font-size:.85em;color:#444}nav a{margin-right:1em}.meta{color:#666;font-size:.85em}
-code{background:#f3f3f3;padding:0 .2em}
+code{background:#f3f3f3;padding:0 .2em}p.reading{font-size:.9em;margin:.2em 0 0 0}
+.summary{background:#f7f7f2;border-left:4px solid #E69F00;padding:.5em 1em}
+.summary li{margin:.25em 0}details>summary{cursor:pointer;color:#0072B2}
 """
 
 # Runs after load: records, in the DOM, every image's natural size (read by the browser
@@ -73,8 +96,17 @@ window.addEventListener('load', function () {
 """
 
 
-def render(title: str, sections: list[Section], meta: dict) -> str:
-    """The whole page."""
+def summary_html(headlines: list[Headline]) -> str:
+    """The summary block: the headline findings, each linked to its evidence."""
+    items = "".join(f"<li>{esc(h.text)} <a href='#{esc(h.evidence)}'>"
+                    f"[{esc(h.evidence_label)}]</a></li>" for h in headlines)
+    return (f"<section id='summary' class='summary'><h2>Summary</h2><ol>{items}</ol>"
+            "</section>")
+
+
+def render(title: str, sections: list[Section], meta: dict,
+           headlines: list[Headline] | None = None) -> str:
+    """The whole page (self-contained: no network resource; images are local files)."""
     nav = " ".join(f'<a href="#{s.id}">{esc(s.title)}</a>' for s in sections)
     parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
              f"<meta name='viewport' content='width=device-width, initial-scale=1'>"
@@ -84,6 +116,8 @@ def render(title: str, sections: list[Section], meta: dict) -> str:
              f"<p class='meta'>csc_analysis {esc(__version__)}; generated "
              f"{esc(meta.get('generated_utc', ''))}; mode {esc(meta.get('mode', ''))}; "
              f"total {meta.get('seconds', 0):.0f} s.</p><nav>{nav}</nav>"]
+    if headlines:
+        parts.append(summary_html(headlines))
     for s in sections:
         parts.append(f"<section id='{esc(s.id)}'><h2>{esc(s.title)}</h2>")
         if not s.available:
@@ -93,9 +127,16 @@ def render(title: str, sections: list[Section], meta: dict) -> str:
         if s.findings:
             parts.append("<div class='findings'><p><b>Findings.</b> "
                          + " ".join(esc(f) for f in s.findings) + "</p></div>")
-        parts.append(s.body)
+        if s.body and s.collapsible_body:
+            parts.append(f"<details id='{esc(s.id)}-table'><summary>{esc(s.body_label)}"
+                         f"</summary>{s.body}</details>")
+        else:
+            parts.append(s.body)
         for f in s.figures:
-            parts.append(f"<figure><img src='{esc(f.path)}' alt='{esc(f.caption[:80])}'>"
+            reading = f"<p class='reading'><b>Reading.</b> {esc(f.reading)}</p>" if f.reading \
+                else ""
+            parts.append(f"<figure id='{esc(f.anchor)}'><img src='{esc(f.path)}' "
+                         f"alt='{esc(f.caption[:80])}'>{reading}"
                          f"<figcaption>{esc(f.caption)}</figcaption></figure>")
         parts.append(f"<p class='meta'>Section computed in {s.seconds:.1f} s.</p></section>")
     parts.append("<p id='csc-image-check' class='meta' data-images='' data-broken=''>"

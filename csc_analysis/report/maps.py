@@ -1,10 +1,22 @@
-"""Sensitivity maps: heatmaps of sweep results over two axes, with threshold contours.
+"""Sensitivity maps: heatmaps of sweep results over two axes, drawn so they can be trusted
+at a glance. The report and the notebooks draw with these functions only.
 
-Each map is drawn on the grid's cells (index coordinates with the axis values as tick
-labels, so uneven axes such as rho = 0.99, 0.999, 0.9999 get equal cells), one panel per
-value of an optional facet axis (each r, for instance), with a contour where the quantity
-crosses a user-chosen threshold. :func:`caption` says whether the quantity is exact, a bound
-or an estimate (the ``kind`` attribute the sweep wrote).
+* Each map is drawn on the grid's cells (index coordinates, axis values as tick labels, so
+  uneven axes such as rho = 0.99, 0.999, 0.9999 get equal cells), one panel per value of
+  an optional facet axis (each r, for instance).
+* Cells where DE found no feasible design are **masked**: grey with a hatch and the legend
+  entry "no feasible design", never painted with a value of the colour scale. Cells
+  without a value at a feasible design are white ("no value").
+* One colour scale is shared by all panels of a map (``MapSpec.shared_scale``; per-panel
+  scales only on request, and then the title says so), with its units on the colour bar.
+* Contours at the thresholds that decide something (:data:`THRESHOLDS`: mean-square rate
+  1, loss 0.5, gap 1 %), in the legend.
+* Colour-blind-safe colours: ``cividis`` (sequential) and the Okabe-Ito palette
+  (categorical).
+
+:func:`caption` says whether the quantity is exact, a bound or an estimate (the ``kind``
+attribute the sweep wrote); :func:`reading` is a one-sentence reading computed from the
+data (where the feasibility edge lies, the range of the quantity).
 """
 
 from __future__ import annotations
@@ -24,16 +36,43 @@ KIND_TEXT = {
     "estimate": "a Monte-Carlo estimate",
 }
 
-#: short labels of common axes
-AXIS_LABELS = {"control.rho": "rho", "network.d_max_s": "D_c,max [s]", "sensing.bits": "r [bit]",
-               "uplink.snr_db": "SNR_u [dB]", "downlink.snr_db": "SNR_d [dB]",
-               "network.total_bandwidth_hz": "W_0 [Hz]", "uplink.theta": "theta_u [1/bit]",
-               "downlink.theta": "theta_d [1/bit]", "network.c_d": "c_d"}
+#: short labels of common axes, with units
+AXIS_LABELS = {"control.rho": "rho [1 per step]", "network.d_max_s": "D_c,max [s]",
+               "sensing.bits": "r [bit]", "uplink.snr_db": "SNR_u [dB]",
+               "downlink.snr_db": "SNR_d [dB]", "network.total_bandwidth_hz": "W_0 [Hz]",
+               "uplink.theta": "theta_u [1/bit]", "downlink.theta": "theta_d [1/bit]",
+               "network.c_d": "c_d [1]"}
+
+#: colour-bar labels (with units) of the mapped variables
+VARIABLE_LABELS = {
+    "cost": "J at the design [1]", "packet_loss": "eps_c [1]",
+    "ms_rate": "mean-square rate r(T_K) [1 per step]",
+    "best_rate_upper": "certified best rate [1 per step]",
+    "conservatism": "Theorem 4 bound / exact rate [1]", "gap": "certified gap (J-LB)/J [1]",
+    "split": "W_u / W_0 [1]", "rate_bound": "Theorem 4 bound [1 per step]",
+    "theorem4_worst_direction": "Theorem 4 bound, worst direction [1 per step]",
+    "max_loss_lower": "largest tolerable loss [1]", "lower_bound": "lower bound on J* [1]",
+}
+
+#: the thresholds that decide something: rate 1 (mean-square stability), loss 0.5, gap 1 %
+THRESHOLDS = {"ms_rate": 1.0, "best_rate_upper": 1.0, "conservatism": 1.0, "rate_bound": 1.0,
+              "theorem4_worst_direction": 1.0, "packet_loss": 0.5, "gap": 0.01}
+
+#: Okabe & Ito (2008), "Color universal design": distinguishable with any colour vision
+OKABE_ITO = ("#E69F00", "#56B4E9", "#009E73", "#0072B2", "#D55E00", "#CC79A7", "#F0E442")
+SEQUENTIAL = "cividis"
+MASK_FACE, MASK_EDGE, MASK_HATCH = "#bdbdbd", "#636363", "///"
+NO_FEASIBLE = "no feasible design"
 
 
 @dataclass(frozen=True)
 class MapSpec:
-    """One map: a variable over (x, y), faceted by ``facet``, with an optional threshold."""
+    """One map: a variable over (x, y), faceted by ``facet``.
+
+    ``threshold``: contour level (default :data:`THRESHOLDS` of the variable; ``nan`` for
+    none). ``shared_scale``: one colour scale for every panel (default) or one per panel
+    (said in the title). ``mask_infeasible``: mask the cells without a feasible design.
+    """
 
     variable: str
     x: str
@@ -42,6 +81,25 @@ class MapSpec:
     threshold: float | None = None
     log: bool = False
     title: str = ""
+    shared_scale: bool = True
+    mask_infeasible: bool = True
+
+    @property
+    def level(self) -> float | None:
+        t = self.threshold if self.threshold is not None else THRESHOLDS.get(self.variable)
+        return None if t is None or not np.isfinite(t) else float(t)
+
+
+@dataclass(frozen=True)
+class Panel:
+    """What one panel plots: ``values`` a masked array (y, x), masked where ``infeasible``
+    (and, when ``mask_infeasible`` is off, nowhere but NaN cells)."""
+
+    facet_value: float | None
+    values: np.ma.MaskedArray
+    infeasible: np.ndarray
+    x_values: np.ndarray
+    y_values: np.ndarray
 
 
 def _pyplot():
@@ -53,93 +111,173 @@ def _pyplot():
     return plt
 
 
+def _label(d: str) -> str:
+    return AXIS_LABELS.get(d, d)
+
+
 def caption(ds: xr.Dataset, variable: str, threshold: float | None = None) -> str:
     """What the map shows, its units and whether it is exact, a bound or an estimate."""
     if variable == "binding":
-        return ("Feasible region of P1 at the design (filled: feasible; hatched: infeasible) "
-                "and the constraint that binds (colour: the tightest scaled residual). This is "
-                "exact: the residuals of P1 evaluated at the design that DE returned; DE is a "
-                "heuristic, so 'infeasible' means DE found no feasible design.")
+        return ("Feasible region of P1 at the design and the constraint that binds there "
+                "(colour: the tightest scaled residual, Okabe-Ito palette); grey hatched "
+                "cells: no feasible design. This is exact: the residuals of P1 evaluated at "
+                "the design that DE returned; DE is a heuristic, so 'no feasible design' "
+                "means DE found none.")
     var = ds[variable]
     kind = var.attrs.get("kind", "")
     text = f"{var.attrs.get('long_name', variable)} [{var.attrs.get('units', '')}]. "
     text += f"This is {KIND_TEXT.get(kind, kind or 'of unstated kind')}."
-    if threshold is not None:
-        text += f" Black contour: where the quantity crosses {threshold:g}."
+    text += (" Grey hatched cells: no feasible design (masked, not coloured); one colour "
+             "scale for all panels.")
+    level = threshold if threshold is not None else THRESHOLDS.get(variable)
+    if level is not None and np.isfinite(level):
+        text += f" Black contour: where the quantity crosses {level:g}."
     n_nan = int(np.isnan(var.values).sum())
     if n_nan:
-        text += f" {n_nan} cell(s) without a value are blank."
+        text += f" {n_nan} cell(s) without a value."
     return text
 
 
-def _ticks(ax, ds, x, y):
-    fmt = lambda v: f"{v:g}"  # noqa: E731
-    xs, ys = ds[x].values, ds[y].values
-    step_x = max(1, len(xs) // 8)
-    step_y = max(1, len(ys) // 8)
-    ax.set_xticks(np.arange(len(xs))[::step_x], [fmt(v) for v in xs[::step_x]], rotation=45)
-    ax.set_yticks(np.arange(len(ys))[::step_y], [fmt(v) for v in ys[::step_y]])
-    ax.set_xlabel(AXIS_LABELS.get(x, x))
-    ax.set_ylabel(AXIS_LABELS.get(y, y))
-
-
-def _panels(ds: xr.Dataset, spec: MapSpec):
+def _sub(ds: xr.Dataset, spec: MapSpec):
     for dim in (spec.x, spec.y) + ((spec.facet,) if spec.facet else ()):
         if dim not in ds.dims:
             raise InvalidArgumentError(f"map axis {dim!r} is not a dimension of the sweep; "
                                        f"dimensions: {', '.join(map(str, ds.dims))}")
+    if spec.variable not in ds:
+        raise InvalidArgumentError(f"map variable {spec.variable!r} is not in the sweep")
     keep = {spec.x, spec.y} | ({spec.facet} if spec.facet else set())
     extra = {d: ds.sizes[d] // 2 for d in ds[spec.variable].dims if d not in keep}
     sub = ds.isel(extra) if extra else ds
-    facets = list(sub[spec.facet].values) if spec.facet else [None]
     fixed = {d: float(ds[d].values[i]) for d, i in extra.items()}
-    return sub, facets, fixed
+    return sub, fixed
+
+
+def panels(ds: xr.Dataset, spec: MapSpec) -> tuple[list[Panel], dict[str, float]]:
+    """The arrays a map plots, one :class:`Panel` per facet value, and the fixed values of
+    the other dimensions (their middle value)."""
+    sub, fixed = _sub(ds, spec)
+    facets = list(sub[spec.facet].values) if spec.facet else [None]
+    out = []
+    for fv in facets:
+        p = sub.sel({spec.facet: fv}) if spec.facet else sub
+        z = p[spec.variable].transpose(spec.y, spec.x).values.astype(float)
+        feas = p["feasible"].transpose(spec.y, spec.x).values.astype(float) if "feasible" in p \
+            else np.ones_like(z)
+        if "done" in p:  # cells not computed yet are not "infeasible"
+            feas = np.where(p["done"].transpose(spec.y, spec.x).values, feas, np.nan)
+        infeasible = feas < 0.5
+        mask = ~np.isfinite(z) | (infeasible if spec.mask_infeasible else False)
+        out.append(Panel(None if fv is None else float(fv), np.ma.masked_array(z, mask=mask),
+                         infeasible, p[spec.x].values, p[spec.y].values))
+    return out, fixed
+
+
+def _norm(values: list[np.ma.MaskedArray], log: bool):
+    from matplotlib.colors import LogNorm, Normalize
+
+    data = np.concatenate([v.compressed() for v in values]) if values else np.array([])
+    if not data.size:
+        return Normalize(0.0, 1.0)
+    lo, hi = float(data.min()), float(data.max())
+    if log and lo > 0:
+        return LogNorm(lo, max(hi, lo * 1.0001))
+    return Normalize(lo, hi if hi > lo else lo + max(abs(lo), 1.0) * 1e-9)
+
+
+def _ticks(ax, xs, ys, x, y):
+    fmt = lambda v: f"{v:g}"  # noqa: E731
+    sx, sy = max(1, -(-len(xs) // 8)), max(1, -(-len(ys) // 8))
+    ax.set_xticks(np.arange(len(xs))[::sx], [fmt(v) for v in xs[::sx]], rotation=45)
+    ax.set_yticks(np.arange(len(ys))[::sy], [fmt(v) for v in ys[::sy]])
+    ax.set_xlabel(_label(x))
+    ax.set_ylabel(_label(y))
+
+
+def _mask_cells(ax, infeasible: np.ndarray) -> None:
+    from matplotlib.collections import PatchCollection
+    from matplotlib.patches import Rectangle
+
+    yy, xx = np.nonzero(infeasible)
+    if not xx.size:
+        return
+    rects = [Rectangle((x - 0.5, y - 0.5), 1, 1) for x, y in zip(xx, yy, strict=True)]
+    ax.add_collection(PatchCollection(rects, facecolor=MASK_FACE, edgecolor=MASK_EDGE,
+                                      hatch=MASK_HATCH, linewidth=0.0, zorder=2))
 
 
 def heatmap(ds: xr.Dataset, spec: MapSpec, out: str | Path | None = None):
     """Draw one map (a figure with one panel per facet value); save it when ``out`` is
     given. Dimensions other than x, y and facet are fixed at their middle value (stated in
-    the title). Returns the matplotlib figure."""
+    the title). Returns the matplotlib figure; each panel's image holds the masked array
+    of :func:`panels` (``fig.axes[k].images[0].get_array()``)."""
     plt = _pyplot()
-    sub, facets, fixed = _panels(ds, spec)
-    n = len(facets)
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    pans, fixed = panels(ds, spec)
+    n = len(pans)
     cols = min(n, 3)
     rows = int(np.ceil(n / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols + 0.8, 3.1 * rows + 0.6),
+    fig, axes = plt.subplots(rows, cols, figsize=(3.7 * cols + 1.2, 3.2 * rows + 0.9),
                              squeeze=False, constrained_layout=True)
     binding = spec.variable == "binding"
-    for k, fv in enumerate(facets):
+    norm = _norm([p.values for p in pans], spec.log) if spec.shared_scale else None
+    cmap = plt.get_cmap(SEQUENTIAL).copy()
+    cmap.set_bad("white")
+    level = spec.level
+    contour_drawn = any_nan = any_masked = False
+    im = None
+    for k, p in enumerate(pans):
         ax = axes[k // cols][k % cols]
-        panel = sub.sel({spec.facet: fv}) if spec.facet else sub
         if binding:
-            _draw_binding(ax, panel, spec)
+            _draw_binding(ax, p)
         else:
-            z = panel[spec.variable].transpose(spec.y, spec.x).values.astype(float)
-            finite = z[np.isfinite(z)]
-            if spec.log and finite.size and np.all(finite > 0):
-                from matplotlib.colors import LogNorm
-
-                norm = LogNorm(vmin=finite.min(), vmax=max(finite.max(), finite.min() * 1.0001))
-                im = ax.imshow(z, origin="lower", aspect="auto", cmap="viridis", norm=norm)
-            else:
-                im = ax.imshow(z, origin="lower", aspect="auto", cmap="viridis")
-            fig.colorbar(im, ax=ax, shrink=0.85)
-            if not finite.size:
-                ax.text(0.5, 0.5, "no data", transform=ax.transAxes, ha="center")
-            if (spec.threshold is not None and min(z.shape) >= 2 and finite.size
-                    and finite.min() < spec.threshold < finite.max()):
-                ax.contour(np.arange(z.shape[1]), np.arange(z.shape[0]),
-                           np.where(np.isfinite(z), z, np.nan), levels=[spec.threshold],
-                           colors="k", linewidths=1.5)
-        _ticks(ax, panel, spec.x, spec.y)
+            pn = norm if norm is not None else _norm([p.values], spec.log)
+            im = ax.imshow(p.values, origin="lower", aspect="auto", cmap=cmap, norm=pn,
+                           interpolation="nearest")
+            if norm is None:
+                fig.colorbar(im, ax=ax, shrink=0.85,
+                             label=VARIABLE_LABELS.get(spec.variable, spec.variable))
+            vals = p.values.compressed()
+            if not vals.size:
+                ax.text(0.5, 0.5, "no value", transform=ax.transAxes, ha="center")
+            if (level is not None and min(p.values.shape) >= 2 and vals.size
+                    and vals.min() < level < vals.max()):
+                ax.contour(np.arange(p.values.shape[1]), np.arange(p.values.shape[0]),
+                           p.values, levels=[level], colors="k", linewidths=1.4, zorder=3)
+                contour_drawn = True
+            any_nan |= bool(np.any(~np.isfinite(p.values.data) & ~p.infeasible))
+        if spec.mask_infeasible or binding:
+            _mask_cells(ax, p.infeasible)
+            any_masked |= bool(p.infeasible.any())
+        _ticks(ax, p.x_values, p.y_values, spec.x, spec.y)
         if spec.facet:
-            ax.set_title(f"{AXIS_LABELS.get(spec.facet, spec.facet)} = {fv:g}", fontsize=9)
+            ax.set_title(f"{_label(spec.facet).split(' [')[0]} = {p.facet_value:g}", fontsize=9)
     for k in range(n, rows * cols):
         axes[k // cols][k % cols].set_visible(False)
+    if norm is not None and im is not None:
+        fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.85,
+                     label=VARIABLE_LABELS.get(spec.variable, spec.variable))
+    handles = []
+    if any_masked:
+        handles.append(Patch(facecolor=MASK_FACE, edgecolor=MASK_EDGE, hatch=MASK_HATCH,
+                             label=NO_FEASIBLE))
+    if any_nan:
+        handles.append(Patch(facecolor="white", edgecolor="0.5", label="no value"))
+    if contour_drawn:
+        handles.append(Line2D([], [], color="k", lw=1.4, label=f"level {level:g}"))
+    if binding:
+        used = sorted({int(c) for p in pans for c in p.values.compressed()})
+        handles = [Patch(color=OKABE_ITO[c], label=f"{CONSTRAINTS[c]} "
+                         f"({CONSTRAINT_LABELS[CONSTRAINTS[c]]})") for c in used] + handles
+    if handles:
+        fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 4),
+                   fontsize=7, frameon=False)
     title = spec.title or spec.variable
     if fixed:
-        title += " (" + ", ".join(f"{AXIS_LABELS.get(d, d)} = {v:g}" for d, v in
-                                  fixed.items()) + ")"
+        title += " (" + ", ".join(f"{_label(d)} = {v:g}" for d, v in fixed.items()) + ")"
+    if not spec.shared_scale and not binding:
+        title += " - colour scale per panel"
     fig.suptitle(title, fontsize=10)
     if out is not None:
         fig.savefig(out, dpi=90)
@@ -147,21 +285,71 @@ def heatmap(ds: xr.Dataset, spec: MapSpec, out: str | Path | None = None):
     return fig
 
 
-def _draw_binding(ax, panel, spec):
+def _draw_binding(ax, p: Panel) -> None:
     from matplotlib.colors import ListedColormap
-    from matplotlib.patches import Patch, Rectangle
 
-    colours = ["#4c72b0", "#dd8452", "#55a868", "#c44e52", "#8172b3"]
-    code = panel["binding"].transpose(spec.y, spec.x).values.astype(float)
-    feas = panel["feasible"].transpose(spec.y, spec.x).values.astype(float)
-    ax.imshow(code, origin="lower", aspect="auto", cmap=ListedColormap(colours), vmin=-0.5,
+    cmap = ListedColormap(OKABE_ITO[:len(CONSTRAINTS)])
+    cmap.set_bad("white")
+    ax.imshow(p.values, origin="lower", aspect="auto", cmap=cmap, vmin=-0.5,
               vmax=len(CONSTRAINTS) - 0.5, interpolation="nearest")
-    yy, xx = np.nonzero(feas < 0.5)
-    for x, y in zip(xx, yy, strict=True):
-        ax.add_patch(Rectangle((x - 0.5, y - 0.5), 1, 1, fill=False, hatch="///",
-                               edgecolor="k", linewidth=0))
-    used = sorted({int(c) for c in code[np.isfinite(code)]})
-    names = [f"{c} ({CONSTRAINT_LABELS[c]})" for c in CONSTRAINTS]
-    handles = [Patch(color=colours[c], label=names[c]) for c in used]
-    handles.append(Patch(facecolor="white", hatch="///", edgecolor="k", label="infeasible"))
-    ax.legend(handles=handles, fontsize=6, loc="upper left", framealpha=0.8)
+
+
+def _edge_text(pans: list[Panel], spec: MapSpec) -> str:
+    """Where the feasibility edge lies along x: the smallest feasible x per row."""
+    firsts, dead = [], []
+    for p in pans:
+        feas = ~p.infeasible
+        for j, y in enumerate(p.y_values):
+            idx = np.flatnonzero(feas[j])
+            if idx.size:
+                firsts.append(float(p.x_values[idx[0]]))
+            else:
+                dead.append(float(y))
+    x_lab = _label(spec.x)
+    name, unit = (x_lab.split(" [")[0], x_lab.split(" [")[1].rstrip("]")) if " [" in x_lab \
+        else (x_lab, "")
+    unit = "" if unit in ("1", "1 per step") else f" {unit}"
+    parts = []
+    if firsts:
+        lo, hi = min(firsts), max(firsts)
+        parts.append(f"the feasibility edge lies at {name} = {lo:g}{unit}" if lo == hi else
+                     f"the feasibility edge lies between {name} = {lo:g} and {hi:g}{unit}")
+    if dead:
+        ylab = _label(spec.y).split(" [")[0]
+        parts.append(f"no cell is feasible at {ylab} = "
+                     + ", ".join(f"{v:g}" for v in sorted(set(dead))[:6])
+                     + ("..." if len(set(dead)) > 6 else ""))
+    return "; ".join(parts)
+
+
+def reading(ds: xr.Dataset, spec: MapSpec) -> str:
+    """A one-sentence reading of the map, computed from the plotted arrays: how many cells
+    have a feasible design, where the feasibility edge lies along x, and the range of the
+    quantity over the unmasked cells (with the share on the good side of the threshold)."""
+    pans, _ = panels(ds, spec)
+    n_cells = sum(p.infeasible.size for p in pans)
+    n_feas = n_cells - sum(int(p.infeasible.sum()) for p in pans)
+    edge = _edge_text(pans, spec)
+    head = f"A feasible design exists at {n_feas} of {n_cells} cells"
+    if spec.variable == "binding":
+        codes = np.concatenate([p.values.compressed() for p in pans]).astype(int)
+        bad = ds["binding"].values[ds["feasible"].values < 0.5].astype(int)
+        tail = ""
+        if codes.size:
+            tail += (f"; at feasible cells the tightest constraint is most often "
+                     f"{CONSTRAINTS[int(np.bincount(codes).argmax())]}")
+        if bad.size:
+            tail += (f"; at the others the violated one is most often "
+                     f"{CONSTRAINTS[int(np.bincount(bad).argmax())]}")
+        return head + (f"; {edge}" if edge else "") + tail + "."
+    vals = np.concatenate([p.values.compressed() for p in pans])
+    label = VARIABLE_LABELS.get(spec.variable, spec.variable).split(" [")[0]
+    if not vals.size:
+        return head + (f"; {edge}" if edge else "") + f"; {label} has no value there."
+    text = (head + (f"; {edge}" if edge else "")
+            + f"; there {label} ranges from {vals.min():.4g} to {vals.max():.4g} "
+              f"(median {np.median(vals):.4g})")
+    level = spec.level
+    if level is not None:
+        text += f", below {level:g} at {int(np.sum(vals < level))} of {vals.size} cells"
+    return text + "."

@@ -98,8 +98,15 @@ def errata_section() -> Section:
                  [[r["label"], r["verdict"], r["check"],
                    "undefined" if r["effect"] is None else f"{r['effect']:+.3e}", r["note"]]
                   for r in rows])
+    head = (f"{len(rows)} errata findings on {len({r['label'] for r in rows})} of the paper's "
+            f"labelled results, each checked in sympy ({len(rows) - len(failed)} checks "
+            f"passed).")
     return Section("errata", title, (f1, f2, f3), body, seconds=time.perf_counter() - t0,
-                   data={"rows": len(rows), "failed": failed, "verdicts": verdicts})
+                   data={"rows": len(rows), "failed": failed, "verdicts": verdicts,
+                         "headlines": [(head, "errata-table")]},
+                   collapsible_body=True,
+                   body_label=f"Errata table ({len(rows)} rows: label, verdict, check, "
+                              f"numerical effect at Table II, note) - click to open")
 
 
 # -- reproduction -------------------------------------------------------------------------

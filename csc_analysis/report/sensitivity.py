@@ -12,13 +12,14 @@ from ..model.convergence import gain_independent_rate_floor
 from ..model.design import CONSTRAINTS
 from ..scenario import Scenario
 from .html import Figure, Section, table
-from .maps import AXIS_LABELS, MapSpec, caption, heatmap
+from .maps import AXIS_LABELS, MapSpec, caption, heatmap, reading
 
 
 def _fig(ds, spec: MapSpec, out: Path, name: str) -> Figure:
     path = out / "figures" / f"{name}.png"
     heatmap(ds, spec, path)
-    return Figure(f"figures/{name}.png", caption(ds, spec.variable, spec.threshold))
+    return Figure(f"figures/{name}.png", caption(ds, spec.variable, spec.threshold),
+                  reading(ds, spec))
 
 
 def _share(mask) -> str:
@@ -27,46 +28,55 @@ def _share(mask) -> str:
 
 
 def maps_section(main: xr.Dataset, extra: list[tuple[str, xr.Dataset]], sc: Scenario,
-                 out: Path, thresholds: dict[str, float]) -> Section:
-    """Heatmaps over (rho, D_c,max) for each r, and over the other pairs of ``extra``."""
+                 out: Path, thresholds: dict[str, float], *, progress: bool = False) -> Section:
+    """Heatmaps over (rho, D_c,max) for each r, and over the other pairs of ``extra``; a
+    progress bar ("maps: figures") on stderr while they are drawn."""
+    import sys
+
+    from tqdm.auto import tqdm
+
     t0 = time.perf_counter()
     rho, dmax, bits = "control.rho", "network.d_max_s", "sensing.bits"
-    figs = [
-        _fig(main, MapSpec("binding", dmax, rho, bits, title="Feasible region of P1 and the "
-                           "binding constraint"), out, "feasible_rho_dmax"),
-        _fig(main, MapSpec("packet_loss", dmax, rho, bits, threshold=thresholds["packet_loss"],
-                           title="Packet loss eps_c of the design"), out, "loss_rho_dmax"),
-        _fig(main, MapSpec("cost", dmax, rho, bits, log=True, title="J at the DE design "
-                           "(upper bound on J*)"), out, "cost_rho_dmax"),
-        _fig(main, MapSpec("ms_rate", dmax, rho, bits, threshold=1.0, title="Exact "
-                           "mean-square rate of the DE design"), out, "msrate_rho_dmax"),
-        _fig(main, MapSpec("best_rate_upper", dmax, rho, bits, threshold=thresholds["rate"],
-                           title="Certified best mean-square rate at the design's loss"),
-             out, "bestrate_rho_dmax"),
-        _fig(main, MapSpec("conservatism", dmax, rho, bits, threshold=1.0, title="Theorem 4's "
-                           "bound / exact mean-square rate"), out, "conservatism_rho_dmax"),
+    jobs = [
+        (main, MapSpec("binding", dmax, rho, bits, title="Feasible region of P1 and the "
+                       "binding constraint"), "feasible_rho_dmax"),
+        (main, MapSpec("packet_loss", dmax, rho, bits, threshold=thresholds["packet_loss"],
+                       title="Packet loss eps_c of the design"), "loss_rho_dmax"),
+        (main, MapSpec("cost", dmax, rho, bits, log=True, title="J at the DE design "
+                       "(upper bound on J*), log colour scale"), "cost_rho_dmax"),
+        (main, MapSpec("ms_rate", dmax, rho, bits, threshold=thresholds["rate"],
+                       title="Exact mean-square rate of the DE design"), "msrate_rho_dmax"),
+        (main, MapSpec("best_rate_upper", dmax, rho, bits, threshold=thresholds["rate"],
+                       title="Certified best mean-square rate at the design's loss"),
+         "bestrate_rho_dmax"),
+        (main, MapSpec("conservatism", dmax, rho, bits, threshold=1.0, title="Theorem 4's "
+                       "bound / exact mean-square rate"), "conservatism_rho_dmax"),
     ]
     if np.isfinite(main["gap"].values).any():
-        figs.append(_fig(main, MapSpec("gap", dmax, rho, bits, title="Certified DE gap "
-                                       "(J - lower bound)/J"), out, "gap_rho_dmax"))
+        jobs.append((main, MapSpec("gap", dmax, rho, bits, threshold=thresholds["gap"],
+                                   title="Certified DE gap (J - lower bound)/J"),
+                     "gap_rho_dmax"))
     for name, ds in extra:
         x, y = ds["done"].dims[:2]
-        figs.append(_fig(ds, MapSpec("binding", x, y, title=f"P1 feasibility over "
-                                     f"({AXIS_LABELS.get(x, x)}, {AXIS_LABELS.get(y, y)})"),
-                         out, f"feasible_{name}"))
-        figs.append(_fig(ds, MapSpec("packet_loss", x, y, threshold=thresholds["packet_loss"],
-                                     title="Packet loss eps_c"), out, f"loss_{name}"))
-        figs.append(_fig(ds, MapSpec("ms_rate", x, y, threshold=1.0,
-                                     title="Exact mean-square rate of the design"),
-                         out, f"msrate_{name}"))
-        figs.append(_fig(ds, MapSpec("cost", x, y, log=True, title="J at the DE design"),
-                         out, f"cost_{name}"))
-        figs.append(_fig(ds, MapSpec("conservatism", x, y, threshold=1.0,
-                                     title="Theorem 4's bound / exact mean-square rate"),
-                         out, f"conservatism_{name}"))
+        jobs += [
+            (ds, MapSpec("binding", x, y, title=f"P1 feasibility over "
+                         f"({AXIS_LABELS.get(x, x)}, {AXIS_LABELS.get(y, y)})"),
+             f"feasible_{name}"),
+            (ds, MapSpec("packet_loss", x, y, threshold=thresholds["packet_loss"],
+                         title="Packet loss eps_c"), f"loss_{name}"),
+            (ds, MapSpec("ms_rate", x, y, threshold=thresholds["rate"],
+                         title="Exact mean-square rate of the design"), f"msrate_{name}"),
+            (ds, MapSpec("cost", x, y, log=True, title="J at the DE design, log colour "
+                         "scale"), f"cost_{name}"),
+            (ds, MapSpec("conservatism", x, y, threshold=1.0,
+                         title="Theorem 4's bound / exact mean-square rate"),
+             f"conservatism_{name}")]
         if np.isfinite(ds["gap"].values).any():
-            figs.append(_fig(ds, MapSpec("gap", x, y, title="Certified DE gap"), out,
-                             f"gap_{name}"))
+            jobs.append((ds, MapSpec("gap", x, y, threshold=thresholds["gap"],
+                                     title="Certified DE gap"), f"gap_{name}"))
+    figs = [_fig(ds, spec, out, name) for ds, spec, name in
+            tqdm(jobs, desc="maps: figures", unit="figure", file=sys.stderr,
+                 disable=not progress, dynamic_ncols=True)]
     feas = main["feasible"].values > 0.5
     rhos = main[rho].values
     by_rho = [(float(r), float(feas[i].mean())) for i, r in enumerate(rhos)]
@@ -97,10 +107,19 @@ def maps_section(main: xr.Dataset, extra: list[tuple[str, xr.Dataset]], sc: Scen
           f">= 1): P1 asks for a one-step decrease at X_0, not for stability."
           + (f" The tightest constraint at feasible points is most often "
              f"{CONSTRAINTS[int(np.argmax(top))]}." if top is not None else ""))
+    edge = [(float(r), float(np.min(d[np.flatnonzero(feas[i].any(axis=-1))])))
+            for i, r in enumerate(rhos) if feas[i].any()]
+    h1 = (f"DE finds a feasible design of P1 at {_share(feas)} points of the "
+          f"{'x'.join(str(main.sizes[k]) for k in (rho, dmax, bits))} (rho, D_c,max, r) grid"
+          + (f", none below rho = {min(r for r, _ in edge):g}" if edge else "") + ".")
+    h2 = (f"{_share(unstable[feas])} feasible designs are not mean-square stable (exact rate "
+          f">= 1): P1's Theorem 4 constraint at X_0 does not imply stability.")
     return Section("maps", "Sensitivity maps of rho, D_c,max and r", (f1, f2, f3),
                    figures=tuple(figs), seconds=time.perf_counter() - t0,
                    data={"feasible_share": float(feas.mean()),
-                         "unstable_feasible": int(unstable.sum())})
+                         "unstable_feasible": int(unstable.sum()),
+                         "headlines": [(h1, "fig-feasible_rho_dmax"),
+                                       (h2, "fig-msrate_rho_dmax")]})
 
 
 def bounds_section(main: xr.Dataset, out: Path) -> Section:
@@ -190,10 +209,19 @@ def bounds_section(main: xr.Dataset, out: Path) -> Section:
     rows = [[f"{float(r):g}", f"{med('ms_rate', r):.4g}", f"{med('best_rate_upper', r):.4g}",
              f"{med('conservatism', r):.4g}", f"{med('theorem4_worst_direction', r):.4g}",
              f"{med('gap', r):.3g}"] for r in rho]
+    body += "<div id='bounds-table'></div>"
     body += table(["rho", "median exact rate of DE design (exact)",
                    "median certified best rate (bound)",
                    "median Theorem 4 bound at X^ / exact rate (exact ratio)",
                    "median Theorem 4 bound, worst of 256 directions (bound)",
                    "median certified DE gap (bound)"], rows)
+    heads = [(f"The DE designs' exact mean-square rate is a median {np.median(excess):.3g} "
+              f"times the certified best rate any static gain reaches at the same loss.",
+              "fig-bounds_vs_de")]
+    if np.isfinite(gap).any() and (np.isfinite(gap) & feas).any():
+        g = gap[np.isfinite(gap) & feas]
+        heads.append((f"The certified optimality gap of feasible DE designs is at most "
+                      f"{g.max():.3g} (median {np.median(g):.3g}); {int(np.sum(g < 0.01))} of "
+                      f"{g.size} are certified within 1 %.", "bounds-table"))
     return Section("bounds", "Bounds against DE", (f1, f2, f3), body, tuple(figs),
-                   seconds=time.perf_counter() - t0)
+                   seconds=time.perf_counter() - t0, data={"headlines": heads})
