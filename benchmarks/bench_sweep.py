@@ -4,6 +4,17 @@ benchmarks/README.md.
     python benchmarks/bench_sweep.py report        # the default report grid, full mode
     python benchmarks/bench_sweep.py scale         # 10,000 points, in-process / 1 / 2 workers
     python benchmarks/bench_sweep.py persistence   # store overhead per point
+    python benchmarks/bench_sweep.py perpoint      # per-point cost of the default report grid
+    python benchmarks/bench_sweep.py scale100k --runs 1,2 [--scheduler tcp://127.0.0.1:8786]
+                                                   # 100,000 points, points/s/worker
+
+``perpoint`` times whole chunks of the default report grid (20 rho x 20 D_c,max x 5 r, DE
+and every bound) in this process, first chunk (cold: loss table, least-loss splits) and
+later ones (warm); it defines the grid itself, so the same script times an older checkout
+(``PYTHONPATH=<old tree> python benchmarks/bench_sweep.py perpoint``) for the "before"
+figure. ``scale100k`` runs 100,000 points (rho x D_c,max x r x SNR_u x W_0 = 10 x 10 x 5 x
+20 x 10) with the DE design and bounds off, on a local cluster of 1 and 2 workers and, with
+``--scheduler``, on a running scheduler (``dask scheduler`` + ``dask worker``).
 
 ``scale`` uses the ``lq_split`` design without bounds by default: it measures the sweep
 machinery -- chunking, Dask, the store -- on 10,000 points in seconds. ``--design de
@@ -75,6 +86,59 @@ def bench_scale(out: Path, design: str, chunk: int, max_generations: int | None,
         print(f"  speed-up 2 workers vs 1 worker: {times['1 worker'] / times['2 workers']:.2f}x")
 
 
+REPORT_MAIN_AXES = {"control.rho": np.round(1.0 - np.logspace(-2, -4, 20), 8).tolist(),
+                    "network.d_max_s": np.round(np.linspace(0.06, 0.1, 20), 6).tolist(),
+                    "sensing.bits": [4, 5, 6, 7, 8]}
+
+
+def bench_perpoint(chunks: list[int]) -> None:
+    from csc_analysis.scenario import table2
+
+    grid = make_grid(REPORT_MAIN_AXES, table2(), {"name": "report-main", "chunk_size": 32})
+    all_chunks = grid.chunks()
+    print(f"default report grid: {grid.n_points} points, {len(all_chunks)} chunks of <= 32; "
+          f"load average {_load()}")
+    for i in chunks:
+        pts = all_chunks[i]
+        t0 = time.perf_counter()
+        compute_chunk(ChunkTask(grid, i, pts))
+        dt = time.perf_counter() - t0
+        print(f"  chunk {i:>3} ({pts.size} points): {dt:7.2f} s = {1e3 * dt / pts.size:8.1f} "
+              f"ms/point; load average {_load()}")
+
+
+def _grid_100k(chunk: int):
+    from csc_analysis.scenario import table2
+
+    axes = {"control.rho": np.round(np.linspace(0.995, 0.9999, 10), 6).tolist(),
+            "network.d_max_s": np.round(np.linspace(0.06, 0.1, 10), 6).tolist(),
+            "sensing.bits": [4, 5, 6, 7, 8],
+            "uplink.snr_db": np.linspace(20.0, 39.0, 20).tolist(),
+            "network.total_bandwidth_hz": np.linspace(1.0e6, 2.0e6, 10).tolist()}
+    return make_grid(axes, table2(), {"design": "de", "bounds": False, "chunk_size": chunk,
+                                      "name": "bench-100k"})
+
+
+def bench_scale100k(out: Path, chunk: int, runs: list[str], scheduler: str | None,
+                    scheduler_workers: int) -> None:
+    grid = _grid_100k(chunk)
+    print(f"{grid.n_points} points, {len(grid.chunks())} chunks of <= {chunk}, DE design "
+          f"(Table II settings), bounds off; load average {_load()}")
+    cases = [(f"{w} local worker(s)", {"workers": int(w)}, int(w)) for w in runs]
+    if scheduler:
+        cases.append((f"scheduler {scheduler}", {"scheduler": scheduler}, scheduler_workers))
+    for label, kw, n_workers in cases:
+        store = out / f"s100k-{len(label)}-{n_workers}"
+        t0 = time.perf_counter()
+        run = run_sweep(grid, store, progress=True, **kw)
+        dt = time.perf_counter() - t0
+        assert int(run.dataset["done"].sum()) == grid.n_points
+        print(f"  {label:<32} {dt:8.1f} s  {grid.n_points / dt:8.1f} points/s  "
+              f"{grid.n_points / dt / n_workers:8.1f} points/s/worker; load average "
+              f"{_load()}")
+        shutil.rmtree(store, ignore_errors=True)
+
+
 def bench_persistence(out: Path) -> None:
     grid = _grid_10k("lq_split", 64)
     chunks = grid.chunks()[:40]
@@ -98,13 +162,20 @@ def bench_persistence(out: Path) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("what", choices=("report", "scale", "persistence", "all"))
+    p.add_argument("what", choices=("report", "scale", "persistence", "perpoint", "scale100k",
+                                    "all"))
     p.add_argument("--design", default="lq_split", choices=("lq_split", "de"))
     p.add_argument("--chunk-size", type=int, default=100)
     p.add_argument("--max-generations", type=int, default=None,
                    help="DE generations cap for --design de (default: Table II's 1000)")
     p.add_argument("--runs", default="in-process,1,2",
                    help="which of in-process, 1 (worker), 2 (workers) to time")
+    p.add_argument("--chunks", default="0,1,20,40,62",
+                   help="perpoint: which chunks of the default report grid to time")
+    p.add_argument("--scheduler", default=None,
+                   help="scale100k: also run on this scheduler address")
+    p.add_argument("--scheduler-workers", type=int, default=2,
+                   help="scale100k: workers attached to --scheduler (for points/s/worker)")
     args = p.parse_args()
     out = Path(tempfile.mkdtemp(prefix="csc-bench-sweep-"))
     try:
@@ -115,6 +186,12 @@ def main() -> None:
                         args.runs.split(","))
         if args.what in ("report", "all"):
             bench_report(out)
+        if args.what == "perpoint":
+            bench_perpoint([int(c) for c in args.chunks.split(",")])
+        if args.what == "scale100k":
+            bench_scale100k(out, args.chunk_size if args.chunk_size != 100 else 500,
+                            [r for r in args.runs.split(",") if r.isdigit()], args.scheduler,
+                            args.scheduler_workers)
     finally:
         shutil.rmtree(out, ignore_errors=True)
 

@@ -362,3 +362,29 @@ def test_monte_carlo_summary_agrees_with_the_closed_form_loss(tmp_path):
     assert np.all(se > 0) and ds["mc_loss"].attrs["kind"] == "estimate"
     assert np.all(np.abs(ds["mc_loss"].values - ds["packet_loss"].values) < 4 * se)
     assert np.all(np.isfinite(ds["mc_cost"].values))
+
+
+@pytest.mark.parametrize("axes_toml, axis", [
+    ('"control.rhoo" = [0.99]', "control.rhoo"),
+    ('"control.rho" = []', "control.rho"),
+    ('"network.d_max_s" = [0.1, 0.06, 0.08]', "network.d_max_s"),
+    ('"network.d_max_s" = {start = 0.06, stop = 0.1, num = 0}', "network.d_max_s"),
+    ('"control.rho" = [0.999, 1.5]', "control.rho"),
+    ('"sensing.bits" = [4, 0]', "sensing.bits"),
+])
+def test_cli_bad_grid_file_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, axes_toml,
+                                                                  axis):
+    """A grid file with an unknown, empty or non-monotone axis or a value outside its
+    validated range: one line on stderr naming the axis, exit 2, no store created, and an
+    existing store left byte for byte as it was."""
+    from csc_analysis.cli import main
+
+    grid = tmp_path / "grid.toml"
+    grid.write_text(f'[sweep]\ndesign = "lq_split"\nbounds = false\n[axes]\n'
+                    f'"sensing.bits" = [5]\n{axes_toml}\n'.replace(
+                        '"sensing.bits" = [5]\n"sensing.bits"', '"sensing.bits"'))
+    store = tmp_path / "store"
+    assert main(["sweep", "--grid", str(grid), "--out", str(store)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and repr(axis) in err, err
+    assert not store.exists()

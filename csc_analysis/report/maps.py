@@ -265,7 +265,8 @@ def heatmap(ds: xr.Dataset, spec: MapSpec, out: str | Path | None = None):
     if any_nan:
         handles.append(Patch(facecolor="white", edgecolor="0.5", label="no value"))
     if contour_drawn:
-        handles.append(Line2D([], [], color="k", lw=1.4, label=f"level {level:g}"))
+        name = VARIABLE_LABELS.get(spec.variable, spec.variable).split(" [")[0]
+        handles.append(Line2D([], [], color="k", lw=1.4, label=f"contour: {name} = {level:g}"))
     if binding:
         used = sorted({int(c) for p in pans for c in p.values.compressed()})
         handles = [Patch(color=OKABE_ITO[c], label=f"{CONSTRAINTS[c]} "

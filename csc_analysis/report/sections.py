@@ -59,8 +59,13 @@ def scenario_section(sc: Scenario, base_point) -> Section:
         f"({'stable' if float(p.ms_rate) < 1 else 'NOT mean-square stable'}), while "
         f"Theorem 4's bound at the estimate is {float(p.rate_bound):.4f}.",
     )
+    head = (f"At the paper's base point (rho = {sc.control.rho:g}, D_c,max = "
+            f"{sc.network.d_max_s:g} s, r = {sc.sensing.bits}) the DE design loses eps_c = "
+            f"{float(p.packet_loss):.3f} of the commands and has exact mean-square rate "
+            f"{float(p.ms_rate):.4f} ("
+            f"{'stable' if float(p.ms_rate) < 1 else 'not mean-square stable'}).")
     return Section("scenario", "Scenario and assumptions", findings, body,
-                   seconds=time.perf_counter() - t0)
+                   seconds=time.perf_counter() - t0, data={"headlines": [(head, "scenario")]})
 
 
 # -- errata -------------------------------------------------------------------------------
