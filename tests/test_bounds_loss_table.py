@@ -114,10 +114,14 @@ def test_monotone_in_the_loss(case, request):
     assert np.all(np.diff(table.rate_lower) >= -1e-12)  # lower ends rest on monotone facts
 
 
-def test_bad_nodes_are_refused():
+def test_bad_nodes_and_losses_are_refused(agv):
     sc = table2()
     with pytest.raises(InvalidArgumentError, match="losses"):
         loss_table(sc.plant.a_tilde, sc.plant.b_tilde, [0.0, 0.5])
+    with pytest.raises(InvalidArgumentError, match=r"losses must lie in \[0, 1\]"):
+        best_rate_bracket(agv[2], [0.2, 1.5])
+    lo, hi = best_rate_bracket(agv[2], [np.nan, 0.25])  # no loss, no bracket
+    assert np.isnan(lo[0]) and np.isnan(hi[0]) and lo[1] <= 0.5 <= hi[1]
 
 
 def test_direction_scan_equals_conservatism():

@@ -30,13 +30,24 @@ GRIDS = ReportGrids(main={"control.rho": [0.99, 0.999], "network.d_max_s": [0.08
 def report(tmp_path_factory):
     out = tmp_path_factory.mktemp("report")
     sc = table2().with_overrides({"de.max_generations": 40})
-    return build_report(out, scenario=sc, fast=True, grids=GRIDS)
+    return build_report(out, scenario=sc, fast=True, grids=GRIDS, extra_sections=[_extra])
+
+
+def _extra(ctx) -> Section:
+    """An extra section through build_report's hook (as certification and fleets use it):
+    it sees the main sweep and feeds the summary."""
+    n = int(ctx.main["done"].sum())
+    return Section("extra", "Extra section", (f"The hook saw {n} main-sweep points.",),
+                   data={"headlines": [(f"The hook saw {n} main-sweep points.", "extra")]})
 
 
 def test_every_section_is_built_with_computed_findings(report):
     ids = [s.id for s in report.sections]
-    assert ids == ["scenario", "errata", "reproduction", "maps", "bounds", "queues"]
+    assert ids == ["scenario", "errata", "reproduction", "maps", "bounds", "extra", "queues"]
+    assert "<section id='extra'>" in report.path.read_text()
     for s in report.sections:
+        if s.id == "extra":
+            continue
         if s.available:
             assert 2 <= len(s.findings) <= 4, s.id
             assert all(re.search(r"\d", f) for f in s.findings), s.id  # numbers, not prose
@@ -153,6 +164,7 @@ def test_summary_opens_the_page_with_linked_numbered_headlines(report):
     ds = open_sweep(report.path.parent / "sweeps" / "main")
     feas = ds["feasible"].values > 0.5
     assert any(f"at {int(feas.sum())} of {feas.size} points" in h.text for h in report.headlines)
+    assert any(h.evidence == "extra" for h in report.headlines)  # extra sections feed it
 
 
 def test_errata_table_is_collapsible_and_page_is_offline(report):

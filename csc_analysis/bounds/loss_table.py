@@ -47,6 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InvalidArgumentError
 from ..validation import as_float_array, check_positive
 from .lmi import (
     CLARABEL_ONLY,
@@ -92,8 +93,6 @@ def loss_table(a_tilde, b_tilde, losses=None, *, tol: float = 1e-6) -> LossTable
     check_positive("tol", tol)
     nodes = DEFAULT_NODES if losses is None else as_float_array("losses", losses).ravel()
     if nodes.size < 2 or nodes[0] != 0.0 or nodes[-1] != 1.0 or np.any(np.diff(nodes) <= 0):
-        from ..errors import InvalidArgumentError
-
         raise InvalidArgumentError(f"losses must increase strictly from 0 to 1, got {nodes!r}")
     lmi = RateLMI(a_tilde, b_tilde, CLARABEL_ONLY)
     a_t, b_t = lmi.a_tilde, lmi.b_tilde
@@ -123,13 +122,21 @@ def _certified_rate(table: LossTable, gain, loss: float) -> float:
 def best_rate_bracket(table: LossTable, losses) -> tuple[np.ndarray, np.ndarray]:
     """Certified ``(lower, upper)`` of b(eps) at each loss (module docstring), solver-free.
 
-    ``losses`` in [0, 1], any shape; returns two arrays of that shape.
+    ``losses`` in [0, 1], any shape (NaN gives a NaN bracket); returns two arrays of
+    that shape.
     """
-    eps = np.clip(as_float_array("losses", losses), 0.0, 1.0)
+    eps = np.asarray(losses, dtype=float)
+    outside = np.isfinite(eps) & ((eps < 0.0) | (eps > 1.0)) | np.isinf(eps)
+    if outside.any():
+        raise InvalidArgumentError(f"losses must lie in [0, 1] (or be NaN), got "
+                                   f"{eps[outside].ravel()[0]!r}")
     flat = eps.ravel()
     lower, upper = np.empty(flat.size), np.empty(flat.size)
     nodes = table.losses
     for q, e in enumerate(flat):
+        if not np.isfinite(e):  # no loss, no bracket
+            lower[q] = upper[q] = np.nan
+            continue
         i = int(np.searchsorted(nodes, e, side="right")) - 1
         j = int(np.searchsorted(nodes, e, side="left"))
         lo = max(float(table.rate_lower[i]),

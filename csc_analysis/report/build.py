@@ -117,12 +117,16 @@ def build_report(out: str | Path, *, scenario: Scenario | None = None, fast: boo
     extra_sections : builders of further sections (e.g. certification, fleets), placed
         after the bounds section; their ``data["headlines"]`` feed the summary.
     """
+    from ..validation import check_positive
+
     t0 = time.perf_counter()
+    th = {"packet_loss": 0.5, "rate": 1.0, "gap": 0.01} | (thresholds or {})
+    for key, value in th.items():  # before anything is written
+        check_positive(f"{key} threshold", value)
     out = Path(out)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     sc = scenario if scenario is not None else preset("table2")
     grids = grids or default_grids(fast)
-    th = {"packet_loss": 0.5, "rate": 1.0, "gap": 0.01} | (thresholds or {})
     options = {"name": "report-main", "chunk_size": 32}
     kw = {"workers": workers, "scheduler": scheduler, "progress": progress}
     main = run_sweep(make_grid(grids.main, sc, options), out / "sweeps" / "main", **kw)

@@ -23,7 +23,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--loss-threshold", type=float, default=0.5,
                    help="contour level of the packet-loss maps (default 0.5)")
     p.add_argument("--rate-threshold", type=float, default=1.0,
-                   help="contour level of the certified-rate maps (default 1.0)")
+                   help="contour level of the mean-square-rate maps (default 1.0)")
+    p.add_argument("--gap-threshold", type=float, default=0.01,
+                   help="contour level of the certified-gap maps (default 0.01 = 1 %%)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bars on stderr (default: when stderr is a terminal)")
     add_scenario_arguments(p)
@@ -39,8 +41,9 @@ def run(args: argparse.Namespace) -> int:
     res = build_report(args.out, scenario=sc, fast=fast_requested(args), workers=args.workers,
                        scheduler=args.scheduler, progress=progress,
                        thresholds={"packet_loss": args.loss_threshold,
-                                   "rate": args.rate_threshold})
+                                   "rate": args.rate_threshold, "gap": args.gap_threshold})
     info = {"report": str(res.path), "seconds": res.seconds,
+            "summary": [{"text": h.text, "evidence": f"#{h.evidence}"} for h in res.headlines],
             "sections": [{"id": s.id, "available": s.available, "missing": s.missing,
                           "findings": list(s.findings)} for s in res.sections]}
     if args.json:
