@@ -184,11 +184,14 @@ def _norm(values: list[np.ma.MaskedArray], log: bool):
     return Normalize(lo, hi if hi > lo else lo + max(abs(lo), 1.0) * 1e-9)
 
 
+def _fmt(dim: str, v) -> str:
+    return f"{v:.6g}" if dim == "control.rho" else f"{v:.4g}"  # rho needs its 9s
+
+
 def _ticks(ax, xs, ys, x, y):
-    fmt = lambda v: f"{v:g}"  # noqa: E731
     sx, sy = max(1, -(-len(xs) // 8)), max(1, -(-len(ys) // 8))
-    ax.set_xticks(np.arange(len(xs))[::sx], [fmt(v) for v in xs[::sx]], rotation=45)
-    ax.set_yticks(np.arange(len(ys))[::sy], [fmt(v) for v in ys[::sy]])
+    ax.set_xticks(np.arange(len(xs))[::sx], [_fmt(x, v) for v in xs[::sx]], rotation=45)
+    ax.set_yticks(np.arange(len(ys))[::sy], [_fmt(y, v) for v in ys[::sy]])
     ax.set_xlabel(_label(x))
     ax.set_ylabel(_label(y))
 
