@@ -298,31 +298,48 @@ def _draw_binding(ax, p: Panel) -> None:
               vmax=len(CONSTRAINTS) - 0.5, interpolation="nearest")
 
 
+def _split_label(d: str) -> tuple[str, str]:
+    lab = _label(d)
+    name, unit = (lab.split(" [")[0], lab.split(" [")[1].rstrip("]")) if " [" in lab \
+        else (lab, "")
+    return name, ("" if unit in ("1", "1 per step") else f" {unit}")
+
+
 def _edge_text(pans: list[Panel], spec: MapSpec) -> str:
-    """Where the feasibility edge lies along x: the smallest feasible x per row."""
-    firsts, dead = [], []
+    """Where the feasibility edge lies: along x, the first feasible x per row (over rows
+    with a feasible cell); along y, the lowest y with a feasible cell, per panel."""
+    firsts, lowest = [], []
     for p in pans:
         feas = ~p.infeasible
-        for j, y in enumerate(p.y_values):
+        for j in range(feas.shape[0]):
             idx = np.flatnonzero(feas[j])
             if idx.size:
                 firsts.append(float(p.x_values[idx[0]]))
-            else:
-                dead.append(float(y))
-    x_lab = _label(spec.x)
-    name, unit = (x_lab.split(" [")[0], x_lab.split(" [")[1].rstrip("]")) if " [" in x_lab \
-        else (x_lab, "")
-    unit = "" if unit in ("1", "1 per step") else f" {unit}"
+        rows = np.flatnonzero(feas.any(axis=1))
+        lowest.append(float(np.min(p.y_values[rows])) if rows.size else None)
+    name, unit = _split_label(spec.x)
     parts = []
     if firsts:
         lo, hi = min(firsts), max(firsts)
-        parts.append(f"the feasibility edge lies at {name} = {lo:g}{unit}" if lo == hi else
-                     f"the feasibility edge lies between {name} = {lo:g} and {hi:g}{unit}")
-    if dead:
-        ylab = _label(spec.y).split(" [")[0]
-        parts.append(f"no cell is feasible at {ylab} = "
-                     + ", ".join(f"{v:g}" for v in sorted(set(dead))[:6])
-                     + ("..." if len(set(dead)) > 6 else ""))
+        x0 = float(pans[0].x_values[0])
+        if lo == hi == x0:
+            parts.append(f"where a row has a feasible design it has one from the grid's first "
+                         f"{name} = {x0:g}{unit} on (no edge along {name} inside the grid)")
+        elif lo == hi:
+            parts.append(f"the feasibility edge lies at {name} = {lo:g}{unit}")
+        else:
+            parts.append(f"the feasibility edge lies between {name} = {lo:g} and "
+                         f"{hi:g}{unit}")
+    y_name, y_unit = _split_label(spec.y)
+    y_min = float(np.min(pans[0].y_values))
+    shown = [(p, v) for p, v in zip(pans, lowest, strict=True) if v is None or v > y_min]
+    if shown:
+        f_name = _split_label(spec.facet)[0] if spec.facet else ""
+        items = [("none" if v is None else f"{v:g}")
+                 + (f" at {f_name} = {p.facet_value:g}" if spec.facet else "")
+                 for p, v in shown[:6]]
+        parts.append(f"the lowest {y_name} with a feasible design is " + ", ".join(items)
+                     + ("..." if len(shown) > 6 else "") + y_unit)
     return "; ".join(parts)
 
 
