@@ -388,3 +388,26 @@ def test_cli_bad_grid_file_is_one_line_exit_2_and_writes_nothing(tmp_path, capsy
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and repr(axis) in err, err
     assert not store.exists()
+
+
+def test_lower_bound_with_shared_splits_equals_the_per_point_bound():
+    """The sweep computes the least-loss split once per scenario up to rho and re-solves
+    one compiled relaxation; the per-point path (full optimal_split with its 1-D
+    confirmation, p1_lower_bound on its own) must give the same bound at every point."""
+    from csc_analysis.bounds.lower_bound import p1_lower_bound
+    from csc_analysis.model.design import P1Problem
+    from csc_analysis.sweep import compute
+
+    scs = [BASE.with_overrides({"control.rho": rho, "sensing.bits": r})
+           for rho, r in [(0.9999, 6), (0.999, 6), (0.9995, 6), (0.9999, 5)]]
+    prob = P1Problem.from_scenarios(scs)
+    compute._SPLITS.clear()
+    shared = compute._lower_bound(prob, scs)
+    assert len(compute._SPLITS) == 2  # r = 6 shared by three rho values, r = 5 alone
+    for i in range(len(scs)):
+        ref = p1_lower_bound(prob.instance(i))
+        assert ref.split.confirmation.agrees
+        if np.isfinite(ref.value):
+            assert shared[i] == pytest.approx(ref.value, rel=1e-6)
+        else:
+            assert shared[i] == ref.value

@@ -197,7 +197,7 @@ def _lower_bound(problem, scenarios):
     program = None
     for i, sc in enumerate(scenarios):
         prob = problem.instance(i)
-        key = _split_key(sc)
+        key = f"{prob.variant}|{_split_key(sc)}"
         if key not in _SPLITS:
             if len(_SPLITS) > 4096:
                 _SPLITS.clear()
