@@ -117,19 +117,31 @@ def _in_box(prob: P1Problem, gain) -> bool:
     return bool(np.all(np.abs(gain) <= prob.gain_bound))
 
 
-def _anchors(prob: P1Problem, eps: float, warm) -> list[np.ndarray]:
-    """Candidate strictly feasible points: the warm start, K = 0, the rate-minimising K."""
+def _anchors(prob: P1Problem, eps: float, warm, w_u: float, w_d: float) -> list[np.ndarray]:
+    """Candidate strictly feasible points: the warm start, K = 0, and the gain of least
+    Theorem 4 bound along the direction K = u X'/|X|^2 of the gain-independent floor (a
+    bounded 1-D search on the rate computed by :func:`evaluate_designs`)."""
+    import scipy.optimize
+
+    from .global_model import fe_floor
+
     m, n = prob.n_inputs, prob.n_states
     out = [] if warm is None else [np.asarray(warm, float).reshape(m, n)]
     out.append(np.zeros((m, n)))
     d = reduced_data(prob, eps)
-    from .global_model import fe_floor
-
-    h = d.gram + fe_floor(d) * d.gram_m
-    u0 = -np.linalg.pinv(h) @ d.g  # scaled input at the estimate
+    u0 = -np.linalg.pinv(d.gram + fe_floor(d) * d.gram_m) @ d.g  # scaled input at X^
     x = prob.estimate[0]
-    k = np.outer(u0 * d.scale, x) / float(x @ x)
-    out.append(np.clip(k, -prob.gain_bound, prob.gain_bound))
+    direction = np.outer(u0 * d.scale, x) / float(x @ x)
+    big = float(np.max(np.abs(direction)))
+    if big > 0:
+        s_max = prob.gain_bound / big
+
+        def rate(s):
+            return float(_evaluate(prob, s * direction, w_u, w_d).rate_bound[0, 0])
+
+        res = scipy.optimize.minimize_scalar(rate, bounds=(0.0, s_max), method="bounded",
+                                             options={"xatol": 1e-10 * s_max})
+        out.append(res.x * direction)
     return out
 
 
@@ -230,7 +242,8 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
                        f"({floor:.9g}) exceeds rho = {d_lo.rho:g}: no gain meets P1c")
     # -- the verified warm start at the split
     anchors_up = _anchors(prob, loss.eps_min, None if warm is None else
-                          transfer_gain(warm, _warm_loss(warm_eps, loss), loss.eps_min))
+                          transfer_gain(warm, _warm_loss(warm_eps, loss), loss.eps_min),
+                          loss.w_u, loss.w_d)
     best = None
     if warm is not None:
         best = verify_design(prob, anchors_up[0], loss.w_u, loss.w_d, anchors_up[1:])

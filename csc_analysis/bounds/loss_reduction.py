@@ -51,6 +51,7 @@ from .bandwidth import optimal_split
 
 ROUNDING_MARGIN = 1e-12  # relative margin for the floating-point cell bound
 PRINTED_AGREEMENT = 1e-9  # printed Theorem 2 must agree with the stable form this closely
+PRINTED_MIN_SEPARATION = 1e-6  # ... and D |mu_u - mu_d| at the least-loss split must exceed it
 REACHABLE = "reachable"
 UNREACHABLE = "infeasible"
 
@@ -182,11 +183,14 @@ def _printed_defined(prob: P1Problem, ev) -> tuple[bool, str]:
     with np.errstate(invalid="ignore", divide="ignore"):
         pr = float(_packet_loss_printed(mu_u, mu_d, d))
     st = float(_packet_loss_derived(mu_u, mu_d, d))
-    if np.isfinite(pr) and abs(pr - st) <= PRINTED_AGREEMENT * st:
+    h = d * abs(mu_u - mu_d)  # the printed form divides by this: rounding ~ 1e-16 / h
+    if np.isfinite(pr) and abs(pr - st) <= PRINTED_AGREEMENT * st and h >= PRINTED_MIN_SEPARATION:
         return True, ""
     return False, (f"the printed Theorem 2 form (epsilon_cResult) is 0/0 at mu_u = mu_d and "
-                   f"loses its accuracy near it; at the least-loss split mu_u = {mu_u:.12g}, "
-                   f"mu_d = {mu_d:.12g} 1/s it gives {pr!r} against the stable {st!r}")
+                   f"loses its accuracy near it (relative rounding ~1e-16 / (D |mu_u - mu_d|)); "
+                   f"the least-loss split has mu_u = {mu_u:.12g}, mu_d = {mu_d:.12g} 1/s, "
+                   f"D |mu_u - mu_d| = {h:.3g} < {PRINTED_MIN_SEPARATION:g} or a printed value "
+                   f"{pr!r} off the stable {st!r}")
 
 
 def reachable_loss(problem: P1Problem, *, instance: int = 0, cells: int = 4096,
