@@ -106,3 +106,22 @@ def test_design_engines(capsys):
     rc, _, err = _run(capsys, "--engine", "compiled", "--variant", "exact")
     assert rc == 2 and "engine 'compiled'" in err and "'exact'" in err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_design_certify_adds_the_bracket(capsys):
+    from tests.test_cli_certify import KEYS as CERT_KEYS
+
+    rc, text, _ = _run(capsys, "--json", "--certify", "--certify-time-limit", "30")
+    out = json.loads(text)
+    assert rc == 0
+    cert = out["certificate"]
+    assert CERT_KEYS <= set(cert)
+    assert cert["de_cost"] == out["cost"]
+    assert cert["lower_bound"] <= out["cost"] and cert["status"] == "optimal"
+    # the certified bound is at least as tight as the convex one
+    assert cert["lower_bound"] >= out["lower_bound"]
+
+
+def test_design_certify_bad_gap_exit_2(capsys):
+    rc, text, err = _run(capsys, "--certify", "--certify-gap", "2")
+    assert rc == 2 and text == "" and "--certify-gap" in err and err.count("\n") == 1

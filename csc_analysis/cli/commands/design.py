@@ -17,6 +17,7 @@ from ..common import (
     print_table,
     variant_from_args,
 )
+from .certify import add_certify_arguments, certificate, check_certify_arguments
 
 NAME = "design"
 HELP = "solve the design problem P1 (gain K, bandwidths W_u, W_d) by differential evolution"
@@ -34,6 +35,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "reference array code) or 'auto' (default: compiled where the variant "
                    "allows, i.e. not for --variant exact)")
     add_variant_argument(p)
+    p.add_argument("--certify", action="store_true",
+                   help="also bracket min P1 with the global solver (csc certify's keys "
+                   "under 'certificate')")
+    add_certify_arguments(p, prefix="certify-")
 
 
 def design(args: argparse.Namespace) -> dict:
@@ -42,6 +47,8 @@ def design(args: argparse.Namespace) -> dict:
     from ...bounds.mean_square import mean_square_rate
 
     variant = variant_from_args(args)
+    if args.certify:
+        check_certify_arguments(args, "certify-")
     sc = operating_point_scenario(args)
     prob = P1Problem.from_scenario(sc, variant=variant)
     res = solve_p1(prob, optimizer=args.optimizer, settings=sc.de, seed=args.seed,
@@ -76,6 +83,8 @@ def design(args: argparse.Namespace) -> dict:
     out["lower_bound_status"] = lb.status
     out["lower_bound_kind"] = lb.kind
     out["gap"] = (optimality_gap(res.cost, lb) if res.feasible and res.cost > 0 else None)
+    if args.certify:
+        out["certificate"] = certificate(prob, res, args.cert_gap, args.cert_time_limit)
     return out
 
 
@@ -88,7 +97,13 @@ def run(args: argparse.Namespace) -> int:
     title = f"csc design ({out['optimizer']}, {out['variant']})"
     if not out["feasible"]:
         title += f": NO FEASIBLE DESIGN (violated: {out['violated']})"
-    rows = [(k, v, units.get(k, "")) for k, v in out.items() if k not in ("residuals",)]
+    rows = [(k, v, units.get(k, "")) for k, v in out.items()
+            if k not in ("residuals", "certificate")]
     print_table(rows, title=title)
     print_residuals(out["residuals"])
+    if "certificate" in out:
+        c = out["certificate"]
+        print_table([(k, c[k], units.get(k, "")) for k in
+                     ("status", "lower_bound", "upper_bound", "gap", "de_gap", "verified",
+                      "seconds", "nodes", "solver")], title="  global certificate:")
     return 0
