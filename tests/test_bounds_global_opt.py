@@ -290,3 +290,26 @@ def test_bad_input_names_the_argument(kw):
     name = next(iter(kw))
     with pytest.raises(InvalidArgumentError, match=name):
         certify_p1(prob, **kw)
+
+
+# -------------------------------------------------------------------- report section
+
+
+def test_certification_section_renders_the_brackets(tmp_path):
+    from csc_analysis.report.certify import certification_section, headline_points
+    from csc_analysis.report.html import render
+
+    sc = preset("table2")
+    sec = certification_section(sc, tmp_path, fast=True, progress=False)
+    assert sec.available and sec.id == "certify"
+    assert (tmp_path / "certify.json").is_file()
+    labels = [label for label, _ in headline_points(sc)]
+    assert list(sec.data) == labels
+    page = render("t", [sec], {})
+    for label in labels:
+        r = sec.data[label]
+        assert r["status"] in STATUSES
+        assert r["lower"] <= r["de_cost"]  # the bound holds against DE
+        assert f"{r['de_gap']:.2e}" in page and f"{r['lower']:.6g}" in page
+        assert r["convex_gap"] >= r["de_gap"]  # never looser than the convex bound
+    assert any("certified" in f for f in sec.findings)

@@ -1,0 +1,120 @@
+"""Report section: P1's global optimum certified at the headline points (bounds.global_opt).
+
+The points: the report's base scenario (Table II) and the point where Theorem 4's bound is
+tightest relative to rho (rho = 0.995, r = 4 at the base D_c,max; the issue's example).
+Each gets the DE design (warm start), the bracket [lower, upper] of
+:func:`~csc_analysis.bounds.global_opt.certify_p1` with a time limit (full mode 25 s per
+point, fast mode 4 s), the DE design's certified gap beside the convex bound's, and what
+was verified.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..jsonutil import to_jsonable
+from ..scenario import Scenario
+from .html import Section, esc, table
+
+#: time limit of the branch and bound per point [s]
+TIME_LIMIT_FULL_S = 25.0
+TIME_LIMIT_FAST_S = 4.0
+
+
+def headline_points(sc: Scenario) -> list[tuple[str, Scenario]]:
+    """(label, scenario) of the points the section certifies."""
+    bind = sc.with_overrides({"control.rho": 0.995, "sensing.bits": 4})
+    return [(f"base (rho = {sc.control.rho:g}, D_c,max = {sc.network.d_max_s:g} s, "
+             f"r = {sc.sensing.bits})", sc),
+            (f"Theorem 4 binding (rho = 0.995, D_c,max = {sc.network.d_max_s:g} s, r = 4)",
+             bind)]
+
+
+def _num(v, fmt="{:.6g}") -> str:
+    return "-" if v is None or not np.isfinite(v) else fmt.format(v)
+
+
+def certify_point(sc: Scenario, time_limit_s: float) -> dict:
+    """DE, then the certificate, for one scenario; a dict of plain numbers."""
+    from ..bounds.global_opt import certify_p1
+    from ..model.design import P1Problem
+    from ..optimize import solve_p1
+
+    prob = P1Problem.from_scenario(sc)
+    t0 = time.perf_counter()
+    de = solve_p1(prob, settings=sc.de, seed=0)
+    res = certify_p1(prob, gap=1e-4, time_limit_s=time_limit_s,
+                     warm_start=de if de.feasible else None)
+    de_cost = float(de.cost) if de.feasible else None
+    de_gap = ((de_cost - res.lower) / de_cost if de_cost and np.isfinite(res.lower)
+              else None)
+    convex = res.checks.get("convex_lower_bound")
+    convex_gap = ((de_cost - convex) / de_cost if de_cost and convex is not None
+                  and np.isfinite(convex) else None)
+    return {"status": res.status, "lower": res.lower, "upper": res.upper, "gap": res.gap,
+            "de_cost": de_cost, "de_gap": de_gap, "convex_lower_bound": convex,
+            "convex_gap": convex_gap, "below_convex_bound": res.checks.get("below_convex_bound"),
+            "verified": res.verified, "nodes": res.nodes, "solver_seconds": res.seconds,
+            "seconds": time.perf_counter() - t0, "solver": res.solver,
+            "gain": None if res.gain is None else res.gain.ravel().tolist(),
+            "packet_loss": res.packet_loss, "reason": res.reason,
+            "time_limit_s": time_limit_s}
+
+
+def certification_section(sc: Scenario, out: Path, fast: bool, progress: bool) -> Section:
+    """The section (module docstring); writes ``certify.json`` into ``out``."""
+    t0 = time.perf_counter()
+    limit = TIME_LIMIT_FAST_S if fast else TIME_LIMIT_FULL_S
+    results = []
+    for label, point in headline_points(sc):
+        if progress:
+            print(f"certify: {label} (time limit {limit:g} s)", file=sys.stderr, flush=True)
+        try:
+            results.append((label, certify_point(point, limit)))
+        except ImportError as exc:  # PySCIPOpt missing: the section says so
+            return Section("certify", "Certified global optimum of P1", available=False,
+                           missing=f"the global solver needs PySCIPOpt ({exc})",
+                           seconds=time.perf_counter() - t0)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "certify.json").write_text(json.dumps(to_jsonable(
+        {label: r for label, r in results}), indent=2))
+    rows = [[label, r["status"], _num(r["lower"]), _num(r["upper"]), _num(r["gap"], "{:.2e}"),
+             _num(r["de_cost"]), _num(r["de_gap"], "{:.2e}"), _num(r["convex_gap"], "{:.1%}"),
+             "yes" if r["verified"] else "no", r["nodes"], f"{r['solver_seconds']:.1f}"]
+            for label, r in results]
+    body = table(["point", "status", "lower bound", "upper bound (verified)", "gap",
+                  "J of DE", "DE gap (certified)", "DE gap (convex bound)", "verified",
+                  "nodes", "seconds"], rows)
+    body += ("<p class='meta'>lower bound: SCIP's dual bound on P1 reduced to the gain at "
+             "the least reachable loss (derivations/p1_loss_reduction.py), less 1e-9 "
+             "relative; upper bound: the best design re-evaluated by the model with every "
+             "residual &lt;= 0; DE gap = (J_DE - lower)/J_DE. Time limit "
+             f"{esc(limit)} s per point ({'fast' if fast else 'full'} mode). "
+             f"Solver: {esc(results[0][1]['solver'])}.</p>")
+    findings = []
+    for label, r in results:
+        if r["status"] == "infeasible":
+            findings.append(f"At the {label} point P1 is certified infeasible ({r['reason']}).")
+            continue
+        if r["de_gap"] is None:
+            findings.append(f"At the {label} point: status {r['status']}, bracket "
+                            f"[{_num(r['lower'])}, {_num(r['upper'])}] ({r['reason']}).")
+            continue
+        conv = ("" if r["convex_gap"] is None else
+                f", against {r['convex_gap']:.1%} from the convex bound")
+        findings.append(
+            f"At the {label} point the DE design (J = {r['de_cost']:.6g}) is within "
+            f"{r['de_gap']:.2e} of the global optimum, certified ({r['status']}, bracket gap "
+            f"{r['gap']:.2e}, {r['solver_seconds']:.1f} s){conv}.")
+        if r["below_convex_bound"]:
+            findings.append(f"Flag: at the {label} point the solver's bound is below the "
+                            "convex bound.")
+    return Section("certify", "Certified global optimum of P1", findings=tuple(findings),
+                   body=body, seconds=time.perf_counter() - t0,
+                   data={label: r for label, r in results})
