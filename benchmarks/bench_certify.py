@@ -7,10 +7,10 @@ process to one core with ``taskset -c 0``):
               (0.995, 0.1, 4), where Theorem 4 binds, to 1e-3 (target <= 10 min) and 1e-4.
 ``tricks``    what each formulation trick buys at Table II and at (0.995, 0.1, 4): the
               Theorem 4 ball on K, interval bounds on the states, the m = 1 trace link,
-              the DE warm start (each switched off alone; time limit 60 s).
+              P1c scaled by its room, the DE warm start (each switched off alone; time limit 60 s).
 ``grid``      every point of the report's default main grid (rho x D_c,max x r =
-              5 x 9 x 5) with a per-point time limit (``--time-limit``, default 20 s):
-              statuses, gaps, total time.
+              5 x 9 x 5; ``--fast``: the CI grid, 3 x 3 x 3) with a per-point time limit
+              (``--time-limit``, default 20 s): statuses, gaps, total time.
 
 The DE warm start (Table II settings, seed 0) is timed separately and not included in the
 certify times; the bandwidth preprocessing (~0.3 s) and the verification are.
@@ -66,6 +66,7 @@ def tricks() -> None:
                 "no Theorem 4 ball on K": (Formulation(theorem4_gain_bounds=False), True),
                 "no state interval bounds": (Formulation(state_bounds=False), True),
                 "no trace link (t_2 bilinear)": (Formulation(link_traces=False), True),
+                "P1c not scaled by its room": (Formulation(scale_theorem4=False), True),
                 "no DE warm start": (Formulation(), False)}
     for label, over in (("Table II", {}), ("(0.995, 0.1, 4)", BIND)):
         prob, de, _ = _setup(over)
@@ -75,10 +76,10 @@ def tricks() -> None:
             _line(f"{label}: {name}", res, de)
 
 
-def grid(time_limit_s: float) -> None:
+def grid(time_limit_s: float, fast: bool) -> None:
     from csc_analysis.report.build import default_grids
 
-    axes = default_grids(fast=False).main
+    axes = default_grids(fast=fast).main
     pts = [(r, d, b) for r in axes["control.rho"] for d in axes["network.d_max_s"]
            for b in axes["sensing.bits"]]
     counts: dict[str, int] = {}
@@ -102,10 +103,11 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("mode", choices=("targets", "tricks", "grid"))
     p.add_argument("--time-limit", type=float, default=20.0)
+    p.add_argument("--fast", action="store_true", help="grid: the report's fast (CI) grid")
     args = p.parse_args()
     print(f"load average {os.getloadavg()[0]:.1f}")
     {"targets": targets, "tricks": tricks,
-     "grid": lambda: grid(args.time_limit)}[args.mode]()
+     "grid": lambda: grid(args.time_limit, args.fast)}[args.mode]()
 
 
 if __name__ == "__main__":

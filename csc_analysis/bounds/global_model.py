@@ -50,11 +50,13 @@ from ..variants import closed_form
 @dataclass(frozen=True)
 class Formulation:
     """Which of the formulation's tricks are used (``benchmarks/bench_certify.py`` measures
-    each): the Theorem 4 ball on K, interval bounds on the states, the m = 1 trace link."""
+    each): the Theorem 4 ball on K, interval bounds on the states, the m = 1 trace link,
+    P1c divided by the room rho - |A~X|^2_P/|X|^2_P."""
 
     theorem4_gain_bounds: bool = True
     state_bounds: bool = True
     link_traces: bool = True
+    scale_theorem4: bool = True
 
 
 DEFAULT_FORMULATION = Formulation()
@@ -249,7 +251,7 @@ def build_model(prob: P1Problem, eps: float,
     # scaled by the room rho - |A~X|^2_P/|X|^2_P that the gain has: SCIP's feasibility
     # tolerance (absolute on a right side of 1) is then relative to that room, not to rho
     room = d.rho - d.va
-    sc = abs(room) if abs(room) > 1e-12 else 1.0
+    sc = abs(room) if abs(room) > 1e-12 and formulation.scale_theorem4 else 1.0
     mdl.addCons((d.keep / sc) * (lin + quad(d.gram, u0) + fe * t2) <= room / sc)
     mdl.setObjective(z, "minimize")
     del kk
