@@ -24,8 +24,10 @@ written for the spatial branch and bound with the predicted states of ``P1f`` as
   convex constraint in K (without it SCIP relaxes the bilinear F_e t_2 and its dual bound
   stalls, ``benchmarks/README.md``).
 * ``P1c`` is divided by the room ``rho - |A~X|^2_P/|X|^2_P`` (when it is not ~0): SCIP's
-  feasibility tolerance is absolute on a right side of order 1, and on the unscaled room
-  (1e-3 at Table II) it let the solver's incumbents undercut the optimum.
+  feasibility tolerance is absolute on a right side of order 1, so on the unscaled room
+  (1e-3 at Table II) it is 1e-3 of the room. With the bilinear t_2 form this let SCIP's
+  incumbents undercut the optimum by ~1e-4; with the trace link the effect is small
+  (``benchmarks/README.md``). Incumbents are re-verified either way.
 
 Bounds given to the solver (:func:`gain_radius`, :func:`state_intervals`):
 
