@@ -220,6 +220,24 @@ def test_table2_is_certified_and_its_incumbent_verified(table2_certified):
     assert res.status in STATUSES
 
 
+def test_table2_against_brute_force_with_two_gain_entries_fixed(table2_certified):
+    """Two entries of K fixed at the certified gain, a fine grid over the third (the whole
+    box and a close-up): no grid design beats the dual bound, and none beats the certified
+    design by more than the gap."""
+    prob, _, _, res = table2_certified
+    for j in range(3):
+        vals = np.concatenate([np.linspace(-10, 10, 20001),
+                               res.gain[0, j] + np.linspace(-1e-3, 1e-3, 2001)])
+        k = np.broadcast_to(res.gain, (vals.size, 1, 3)).copy()
+        k[:, 0, j] = vals
+        p = vals.size
+        ev = evaluate_designs(prob, k[None], np.full((1, p), res.w_u), np.full((1, p),
+                                                                               res.w_d))
+        best = float(ev.cost[0][ev.feasible[0]].min())
+        assert res.lower <= best
+        assert best >= res.upper * (1 - res.gap)
+
+
 @pytest.mark.parametrize("over", [{}, {"control.rho": 0.995, "sensing.bits": 4},
                                   {"network.d_max_s": 0.08}])
 def test_dual_bound_below_every_de_design(over):
