@@ -331,3 +331,40 @@ def test_certification_section_renders_the_brackets(tmp_path):
         assert f"{r['de_gap']:.2e}" in page and f"{r['lower']:.6g}" in page
         assert r["convex_gap"] >= r["de_gap"]  # never looser than the convex bound
     assert any("certified" in f for f in sec.findings)
+
+
+def test_missing_or_crashing_solver_yields_no_unproved_bound(monkeypatch):
+    import csc_analysis.bounds.global_opt as go
+
+    prob, _ = _problem()
+
+    def missing():
+        raise ImportError("No module named 'pyscipopt'")
+
+    monkeypatch.setattr(go, "solver_version", missing)
+    res = certify_p1(prob, cross_check=False)
+    assert res.status == ERROR and "PySCIPOpt" in res.reason
+    assert res.lower == -np.inf and res.upper == np.inf and res.gain is None
+    monkeypatch.undo()
+
+    real_build = go.build_model
+
+    class Crashing:  # the SCIP model, except that optimize() raises
+        def __init__(self, model):
+            self._model = model
+
+        def __getattr__(self, name):
+            return getattr(self._model, name)
+
+        def optimize(self):
+            raise RuntimeError("solver crashed")
+
+    def crashing(*a, **k):
+        sm = real_build(*a, **k)
+        sm.model = Crashing(sm.model)
+        return sm
+
+    monkeypatch.setattr(go, "build_model", crashing)
+    res = certify_p1(prob, cross_check=False)
+    assert res.status == ERROR and "crashed" in res.reason
+    assert res.lower == -np.inf and res.gain is None and not res.verified

@@ -48,6 +48,8 @@ from ..model.design import P1Problem, _Constants
 from ..model.sensing import _geometric_sum
 from ..variants import closed_form
 
+INTERVAL_PAD = 1e-9  # relative widening of every propagated interval (rounding)
+
 
 @dataclass(frozen=True)
 class Formulation:
@@ -154,6 +156,8 @@ def state_intervals(a_t: np.ndarray, b_t: np.ndarray, keep: float, x0: np.ndarra
     for t in range(horizon):
         prods = np.stack([k_lo * xl[t], k_lo * xh[t], k_hi * xl[t], k_hi * xh[t]])
         ul, uh = prods.min(axis=0).sum(axis=1), prods.max(axis=0).sum(axis=1)
+        pad = INTERVAL_PAD * (np.abs(ul) + np.abs(uh))
+        ul, uh = ul - pad, uh + pad
         ul_all.append(ul)
         uh_all.append(uh)
         lo = np.zeros(n)
@@ -164,8 +168,9 @@ def state_intervals(a_t: np.ndarray, b_t: np.ndarray, keep: float, x0: np.ndarra
             for c, lo_j, hi_j in terms:
                 lo[i] += min(c * lo_j, c * hi_j)
                 hi[i] += max(c * lo_j, c * hi_j)
-        xl.append(lo)
-        xh.append(hi)
+        pad = INTERVAL_PAD * (np.abs(lo) + np.abs(hi))  # cover the rounding of the sums
+        xl.append(lo - pad)
+        xh.append(hi + pad)
     return np.array(xl), np.array(xh), np.array(ul_all), np.array(uh_all)
 
 
