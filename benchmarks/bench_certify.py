@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 from csc_analysis.bounds.global_model import Formulation
-from csc_analysis.bounds.global_opt import certify_p1
+from csc_analysis.bounds.global_opt import INFEASIBLE, certify_p1
 from csc_analysis.model.design import P1Problem
 from csc_analysis.optimize import solve_p1
 from csc_analysis.scenario import table2
@@ -90,7 +90,7 @@ def grid(time_limit_s: float, fast: bool) -> None:
         res = certify_p1(prob, gap=1e-4, time_limit_s=time_limit_s,
                          warm_start=de if de.feasible else None, cross_check=False)
         counts[res.status] = counts.get(res.status, 0) + 1
-        if res.status != "infeasible":
+        if res.status != INFEASIBLE:
             gaps.append(res.gap)
         _line(f"rho={r:g} D={d:g} r={b}", res, de)
     total = time.perf_counter() - t_all

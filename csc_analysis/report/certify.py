@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..bounds.global_opt import INFEASIBLE
 from ..jsonutil import to_jsonable
 from ..scenario import Scenario
 from .html import Section, esc, table
@@ -99,7 +100,7 @@ def certification_section(sc: Scenario, out: Path, fast: bool, progress: bool) -
              f"Solver: {esc(results[0][1]['solver'])}.</p>")
     findings = []
     for label, r in results:
-        if r["status"] == "infeasible":
+        if r["status"] == INFEASIBLE:
             findings.append(f"At the {label} point P1 is certified infeasible ({r['reason']}).")
             continue
         if r["de_gap"] is None:
