@@ -1,0 +1,222 @@
+"""The allocation: minimise sum_i V_i(W_i) subject to sum_i W_i <= W_0, with a certified bracket.
+
+The curves come bracketed on per-loop grids (:class:`~.curves.Curves`: ``lo <= V <= hi`` at
+each grid point, V non-increasing in W).
+
+**Lower bound (dual function, valid without convexity).** Between grid points monotonicity
+gives ``V(W) >= lo(w_k)`` for ``w_{k-1} < W <= w_k`` (``w_{-1} = 0``), a step function
+``l_i <= V_i``. For any price lambda >= 0 (weak duality)
+
+.. math::
+
+    \\min_{\\sum W_i \\le W_0} \\sum_i V_i(W_i) \\;\\ge\\; g(\\lambda) =
+    \\sum_i \\min_k \\big[lo_{ik} + \\lambda w_{i,k-1}\\big] - \\lambda W_0 ,
+
+each loop's minimisation independent (its best response). g is concave and piecewise
+linear; it is maximised by bisection on lambda on the sign of its supergradient
+``sum_i w_{i,k_i-1} - W_0`` (the price update is that one reduction).
+
+**Upper bound (an allocation's cost).** Each loop's best response on the upper curve at
+price lambda; the least price at which the responses fit in W_0 and the largest at which
+they do not give two allocations; the budget is filled by moving along the segment between
+them (identical loops move identically, so they get equal shares). The allocation is then
+evaluated afresh (a split and a cost at each W_i) by the caller's ``evaluate``; the grid
+allocation itself (costs ``hi``) is the fallback candidate, the cheaper is kept.
+
+**Where convexity fails.** Then the dual bound may stay below the optimum (a duality gap).
+:func:`knapsack` solves the discretised problem exactly by dynamic programming (a
+multiple-choice knapsack over bandwidth units of ``W_0 / units``): with the upper curve and
+bandwidths rounded up it gives a feasible allocation (an upper bound), with the step lower
+curve and bandwidths rounded down a relaxation (a lower bound), so the stated gap is the gap
+of that pair. Its cost is O(N G units) time and O(N units) memory (``max_cells``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .curves import Curves
+
+
+@dataclass(frozen=True, eq=False)
+class Allocation:
+    """Result of :func:`allocate`. ``w`` (N,) [Hz]; ``cost`` (N,) the upper ends at ``w``;
+    ``upper`` = sum(cost), ``lower`` the certified lower bound, ``gap = (upper - lower) /
+    upper``; ``price`` [cost/Hz] the dual maximiser; ``history`` one row per price
+    iteration: (lambda, g(lambda), supergradient [Hz]); ``method`` ``dual`` or ``knapsack``."""
+
+    w: np.ndarray
+    cost: np.ndarray
+    upper: float
+    lower: float
+    gap: float
+    price: float
+    history: np.ndarray
+    method: str
+    extra: dict = field(default_factory=dict)
+
+
+def _prev(w):
+    return np.concatenate([np.zeros((w.shape[0], 1)), w[:, :-1]], axis=1)
+
+
+def dual_value(curves: Curves, w0: float, lam: float):
+    """``g(lambda)``, the supergradient and each loop's best response (bandwidth used)."""
+    wp = _prev(curves.w)
+    val = curves.lo + lam * wp
+    k = np.argmin(val, axis=1)
+    rows = np.arange(curves.w.shape[0])
+    used = wp[rows, k]
+    return float(np.sum(val[rows, k]) - lam * w0), float(np.sum(used) - w0), used
+
+
+def maximise_dual(curves: Curves, w0: float, iters: int = 200):
+    """Bisection on the price (geometric, then arithmetic); returns (best lambda, g, history)."""
+    hist = []
+    g0, s0, _ = dual_value(curves, w0, 0.0)
+    hist.append((0.0, g0, s0))
+    best = (0.0, g0)
+    if s0 <= 0:
+        return 0.0, g0, np.array(hist)
+    lo, hi = 0.0, 1e-12
+    while True:
+        g, s, _ = dual_value(curves, w0, hi)
+        hist.append((hi, g, s))
+        if g > best[1]:
+            best = (hi, g)
+        if s <= 0 or hi > 1e300:
+            break
+        lo, hi = hi, hi * 4.0
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi) if lo > 0 and hi / lo < 1.01 else np.sqrt(max(lo, 1e-300) * hi)
+        g, s, _ = dual_value(curves, w0, mid)
+        hist.append((mid, g, s))
+        if g > best[1]:
+            best = (mid, g)
+        if s > 0:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 1e-13 * hi:
+            break
+    return best[0], best[1], np.array(hist)
+
+
+def _responses(curves: Curves, lam: float):
+    val = curves.hi + lam * curves.w
+    k = np.argmin(val, axis=1)
+    rows = np.arange(curves.w.shape[0])
+    return curves.w[rows, k], curves.hi[rows, k]
+
+
+def primal(curves: Curves, w0: float, evaluate: Callable | None = None):
+    """The upper-bound allocation of the module docstring: ``(w, cost)``."""
+    use = lambda lam: float(np.sum(_responses(curves, lam)[0]))  # noqa: E731
+    if use(0.0) <= w0:
+        w_a, c_a = _responses(curves, 0.0)
+        lam_a = lam_b = 0.0
+    else:
+        lo, hi = 0.0, 1e-12
+        while use(hi) > w0 and hi < 1e300:
+            lo, hi = hi, hi * 4.0
+        for _ in range(200):
+            mid = 0.5 * (lo + hi) if lo > 0 and hi / lo < 1.01 else np.sqrt(max(lo, 1e-300) * hi)
+            if use(mid) > w0:
+                lo = mid
+            else:
+                hi = mid
+            if hi - lo <= 1e-14 * hi:
+                break
+        lam_a, lam_b = hi, lo
+        w_a, c_a = _responses(curves, lam_a)
+    grid = (w_a.copy(), c_a.copy())
+    if evaluate is None:
+        return grid
+    w_b, _ = _responses(curves, lam_b)
+    d_a, d_b = float(np.sum(w_a)), float(np.sum(w_b))
+    t = 0.0 if d_b <= d_a else min(1.0, (w0 - d_a) / (d_b - d_a))
+    w_new = w_a + t * (w_b - w_a)
+    w_new = np.minimum(w_new * min(1.0, w0 / max(float(np.sum(w_new)), 1e-300)), w_new)
+    _, c_new = evaluate(w_new)
+    if np.all(np.isfinite(c_new)) and float(np.sum(c_new)) <= float(np.sum(grid[1])):
+        return w_new, c_new
+    return grid
+
+
+def knapsack(curves: Curves, w0: float, units: int = 2000, max_cells: int = 5e7):
+    """Exact DP over the discretisation (module docstring): ``(w, cost, upper, lower)``,
+    or None when N * units exceeds ``max_cells``."""
+    n, g = curves.w.shape
+    if n * (units + 1) > max_cells:
+        return None
+    delta = w0 / units
+    up_w = np.ceil(curves.w / delta - 1e-12).astype(np.int64)
+    lo_w = np.floor(_prev(curves.w) / delta + 1e-12).astype(np.int64)
+
+    def run(cost, weight, keep_choice):
+        f = np.zeros(units + 1)           # f[b]: least cost with at most b units
+        choice = np.zeros((n, units + 1), dtype=np.int16) if keep_choice else None
+        for i in range(n):
+            best = np.full(units + 1, np.inf)
+            arg = np.zeros(units + 1, dtype=np.int16)
+            for k in range(g):
+                c, u = cost[i, k], weight[i, k]
+                if not np.isfinite(c) or u > units:
+                    continue
+                cand = np.full(units + 1, np.inf)
+                cand[u:] = f[:units + 1 - u] + c
+                better = cand < best
+                best = np.where(better, cand, best)
+                arg = np.where(better, k, arg)
+            f = best
+            if keep_choice:
+                choice[i] = arg
+        return f, choice
+
+    f_up, choice = run(curves.hi, up_w, True)
+    f_lo, _ = run(curves.lo, lo_w, False)
+    upper, lower = float(f_up[units]), float(f_lo[units])
+    if not np.isfinite(upper):
+        return None
+    w = np.zeros(n)
+    cost = np.zeros(n)
+    b = units
+    for i in range(n - 1, -1, -1):
+        k = int(choice[i, b])
+        w[i], cost[i] = curves.w[i, k], curves.hi[i, k]
+        b -= int(up_w[i, k])
+    return w, cost, upper, lower
+
+
+def allocate(curves: Curves, w0: float, *, evaluate: Callable | None = None,
+             gap_tol: float = 1e-3, convex: np.ndarray | None = None,
+             knapsack_units: int = 2000) -> Allocation:
+    """Dual decomposition with the certified bracket; the knapsack where convexity fails."""
+    lam, g, hist = maximise_dual(curves, w0)
+    wp = _prev(curves.w)
+    k = np.argmin(curves.lo + lam * wp, axis=1)
+    rows = np.arange(curves.w.shape[0])
+    w, cost = primal(curves, w0, evaluate)
+    upper = float(np.sum(cost))
+    lower = min(g, upper)
+    method = "dual"
+    # the segment (w_{k-1}, w_k] each loop's dual best response sits on: where the curve
+    # should be refined to tighten the lower bound
+    extra: dict = {"dual_segment": (wp[rows, k], curves.w[rows, k])}
+    gap = (upper - lower) / upper if upper > 0 else 0.0
+    nonconvex = convex is not None and not bool(np.all(convex))
+    if gap > gap_tol and nonconvex:
+        ks = knapsack(curves, w0, knapsack_units)
+        if ks is None:
+            extra["knapsack"] = "skipped: N x units above the memory cap"
+        else:
+            kw, kc, ku, kl = ks
+            extra["knapsack"] = {"upper": ku, "lower": kl, "units": knapsack_units}
+            if ku < upper:
+                w, cost, upper, method = kw, kc, ku, "knapsack"
+            lower = max(lower, min(kl, upper))
+            gap = (upper - lower) / upper if upper > 0 else 0.0
+    return Allocation(w, cost, upper, lower, gap, lam, hist, method, extra)

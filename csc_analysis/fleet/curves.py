@@ -1,0 +1,288 @@
+"""V_i(W): the least cost of loop i over its uplink/downlink split of a total bandwidth W.
+
+For the loss-aware design the cost depends on the split only through the loss:
+``V_i(W) = c_i(eps_i*(W))`` with ``c_i(eps) = x0_i' P*(eps) x0_i`` non-decreasing in eps
+(:mod:`.costs`, fact 1) and ``eps_i*(W)`` the least packet loss (Theorem 2,
+``epsilon_cResult``) over the splits ``W_u + W_d <= W`` that meet P1b (Theorem 3,
+``arrivalRateLimit``) and Theorem 1's domain -- the split of
+:func:`csc_analysis.bounds.bandwidth.optimal_split`, whose budget is active at the optimum.
+
+**Monotone (derived).** A split feasible at W is feasible at every W' > W (the budget is an
+inequality), so eps* and hence V are non-increasing in W.
+
+**Convexity (derived where it holds, checked on the curve).** With the derived closed form
+of Theorem 1, ``mu_i(W_i) = ln(SNR_i beta_i (theta_i W_i / ln 2 - 1)) - 1/(SNR_i beta_i)``
+is concave and increasing; eps_c is decreasing in each mu but jointly convex in (mu_u,
+mu_d) only at moderate loss (not at high loss, see :mod:`csc_analysis.bounds.bandwidth`), and
+c is convex only empirically. So convexity of V is not guaranteed: :func:`convexity_report`
+checks it on each curve, and :mod:`.allocate` stays correct without it.
+
+**The split, certified (vectorised over (loop, W) pairs).** On the budget line W_u ranges
+over (0, W). On an interval ``[x_a, x_b]`` of W_u, ``mu_u <= mu_u(x_b)`` and ``mu_d <=
+mu_d(W - x_a)``, and eps_c decreases in both, so ``eps_c(mu_u(x_b), mu_d(W - x_a))`` is a
+lower bound of the loss on the whole interval; intervals on which P1b or the domain fails
+at those optimistic ends are infeasible throughout and are dropped. A best-first
+branch-and-bound (split the interval of least lower bound into ``branch`` parts, ``levels``
+times, all pairs at once) gives ``eps_lo <= eps* <= eps_hi``, ``eps_hi`` the exact loss of a
+feasible split (``w_u``). Only the derived closed forms are used (``exact`` is not).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..model.links import LN2
+from ..model.queues import _packet_loss_derived
+from .costs import CostTable
+from .scenario import Fleet
+
+
+@dataclass(frozen=True, eq=False)
+class LinkArrays:
+    """Per-loop link parameters, as the kernels use them (all arrays (N,))."""
+
+    theta_u: np.ndarray
+    theta_d: np.ndarray
+    sb_u: np.ndarray          # SNR * beta, linear
+    sb_d: np.ndarray
+    lambda_u: np.ndarray      # [bit/s]
+    c_d: np.ndarray
+    d_max_s: np.ndarray
+
+    @classmethod
+    def from_fleet(cls, fleet: Fleet) -> LinkArrays:
+        return cls(fleet.theta_u, fleet.theta_d, 10 ** (fleet.snr_u_db / 10) * fleet.beta_u,
+                   10 ** (fleet.snr_d_db / 10) * fleet.beta_d, fleet.lambda_u, fleet.c_d,
+                   fleet.d_max_s)
+
+    def take(self, idx) -> LinkArrays:
+        return LinkArrays(*(getattr(self, f)[idx] for f in self.__dataclass_fields__))
+
+
+def _mu(w, theta, sb):
+    """Derived Theorem 1 service rate mu = theta C [1/s]; -inf outside theta W/ln2 > 1."""
+    a = theta * w / LN2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.log(sb * (a - 1.0)) - 1.0 / sb
+    return np.where(a > 1.0, out, -np.inf)
+
+
+def _down_limit(mu_u, mu_d, th_u, th_d, c_d):
+    """Downlink branch of Theorem 3 (derived) from the service rates [bit/s]."""
+    with np.errstate(invalid="ignore"):
+        return np.where(th_d <= th_u, mu_d / (th_d * c_d),
+                        (mu_d / c_d - (th_d - th_u) * mu_u / th_u) / th_u)
+
+
+def _points(la: LinkArrays, w, x):
+    """Exact loss at the splits (W_u = x, W_d = w - x); +inf where infeasible."""
+    th_u, th_d = la.theta_u[:, None], la.theta_d[:, None]
+    mu_u = _mu(x, th_u, la.sb_u[:, None])
+    mu_d = _mu(w[:, None] - x, th_d, la.sb_d[:, None])
+    lam = la.lambda_u[:, None]
+    ok = ((mu_u > 0) & (mu_d > 0) & (mu_u / th_u >= lam)
+          & (_down_limit(mu_u, mu_d, th_u, th_d, la.c_d[:, None]) >= lam))
+    with np.errstate(invalid="ignore", over="ignore"):
+        e = _packet_loss_derived(np.where(ok, mu_u, 1.0), np.where(ok, mu_d, 1.0),
+                                 la.d_max_s[:, None])
+    return np.where(ok, e, np.inf), mu_u, mu_d
+
+
+def _interval_lb(la: LinkArrays, mu_u_a, mu_u_b, mu_d_a, mu_d_b):
+    """Lower bound of the loss on intervals: mu_u_b = mu_u(x_b), mu_d_a = mu_d(W - x_a)."""
+    th_u, th_d = la.theta_u[:, None], la.theta_d[:, None]
+    lam = la.lambda_u[:, None]
+    ok = ((mu_u_b > 0) & (mu_d_a > 0) & (mu_u_b / th_u >= lam)
+          & (_down_limit(np.maximum(mu_u_a, 0.0), mu_d_a, th_u, th_d, la.c_d[:, None]) >= lam))
+    with np.errstate(invalid="ignore", over="ignore"):
+        e = _packet_loss_derived(np.where(ok, mu_u_b, 1.0), np.where(ok, mu_d_a, 1.0),
+                                 la.d_max_s[:, None])
+    return np.where(ok, e, np.inf)
+
+
+@dataclass(frozen=True, eq=False)
+class SplitBracket:
+    """``eps_lo <= eps*(W) <= eps_hi``; ``w_u`` the split [Hz] whose exact loss is eps_hi
+    (NaN losses/splits where no feasible split was found)."""
+
+    eps_lo: np.ndarray
+    eps_hi: np.ndarray
+    w_u: np.ndarray
+
+
+def split_bracket(la: LinkArrays, w, *, coarse: int = 16, branch: int = 8,
+                  levels: int = 6) -> SplitBracket:
+    """Certified bracket of the least loss at totals ``w`` (one per loop of ``la``)."""
+    w = np.asarray(w, float)
+    p = w.size
+    t = np.linspace(0.0, 1.0, coarse + 1)[None, :]
+    x = w[:, None] * t
+    e, mu_u, mu_d = _points(la, w, x)
+    cap = coarse + levels * (branch - 1)
+    xa = np.full((p, cap), np.nan)
+    xb = np.full((p, cap), np.nan)
+    lb = np.full((p, cap), np.inf)
+    mua = np.full((p, cap), -np.inf)  # mu_u(x_a), mu_u(x_b), mu_d(W - x_a) per interval
+    mub = np.full((p, cap), -np.inf)
+    mda = np.full((p, cap), -np.inf)
+    xa[:, :coarse], xb[:, :coarse] = x[:, :-1], x[:, 1:]
+    mua[:, :coarse], mub[:, :coarse], mda[:, :coarse] = mu_u[:, :-1], mu_u[:, 1:], mu_d[:, :-1]
+    lb[:, :coarse] = _interval_lb(la, mua[:, :coarse], mub[:, :coarse], mda[:, :coarse], None)
+    j = np.argmin(e, axis=1)
+    best_e = e[np.arange(p), j]
+    best_x = x[np.arange(p), j]
+    rows = np.arange(p)
+    used = coarse
+    s = np.linspace(0.0, 1.0, branch + 1)[None, :]
+    for _ in range(levels):
+        k = np.argmin(lb, axis=1)
+        live = np.isfinite(lb[rows, k])
+        a = np.where(live, xa[rows, k], 0.0)
+        b = np.where(live, xb[rows, k], 0.0)
+        xs = a[:, None] + (b - a)[:, None] * s
+        es, mu_us, mu_ds = _points(la, w, xs)
+        es = np.where(live[:, None], es, np.inf)
+        jj = np.argmin(es, axis=1)
+        better = es[rows, jj] < best_e
+        best_e = np.where(better, es[rows, jj], best_e)
+        best_x = np.where(better, xs[rows, jj], best_x)
+        sub = _interval_lb(la, mu_us[:, :-1], mu_us[:, 1:], mu_ds[:, :-1], None)
+        sub = np.where(live[:, None], sub, np.inf)
+        # sub-interval 0 replaces the split one; the others take new slots
+        new_cols = np.arange(used, used + branch - 1)
+        for arr, vals in ((xa, xs[:, :-1]), (xb, xs[:, 1:]), (mua, mu_us[:, :-1]),
+                          (mub, mu_us[:, 1:]), (mda, mu_ds[:, :-1]), (lb, sub)):
+            keep = arr[rows, k]
+            arr[rows, k] = np.where(live, vals[:, 0], keep)
+            arr[:, new_cols] = np.where(live[:, None], vals[:, 1:], arr[:, new_cols])
+        used += branch - 1
+    eps_lo = np.minimum(np.min(lb, axis=1), best_e)
+    eps_hi = best_e
+    fin = np.isfinite(eps_hi)
+    return SplitBracket(np.where(np.isfinite(eps_lo), eps_lo, np.nan),
+                        np.where(fin, eps_hi, np.nan), np.where(fin, best_x, np.nan))
+
+
+def min_total_bandwidth(la: LinkArrays) -> np.ndarray:
+    """Least W_u + W_d at which some split meets P1b and Theorem 1's domain [Hz].
+
+    P1b needs ``C_u >= lambda_u``, i.e. ``mu_u >= theta_u lambda_u``, and the downlink
+    branch then needs ``mu_d >= c_d theta_d lambda_u`` at the least C_u (in both branches of
+    Theorem 3; for theta_d > theta_u the need grows with C_u, so the least total is at the
+    least C_u). Inverting mu gives ``W = ln 2 (1 + exp(mu + 1/(SNR beta)) / (SNR beta)) /
+    theta`` for each link.
+    """
+    def inv(mu, th, sb):
+        return LN2 * (1.0 + np.exp(mu + 1.0 / sb) / sb) / th
+
+    mu_u = la.theta_u * la.lambda_u
+    mu_d = la.c_d * la.theta_d * la.lambda_u
+    return inv(mu_u, la.theta_u, la.sb_u) + inv(mu_d, la.theta_d, la.sb_d)
+
+
+@dataclass(frozen=True, eq=False)
+class Curves:
+    """Bracketed curves on per-loop grids: ``lo <= V(w) <= hi`` at each grid point (N, G).
+
+    ``w`` rows increase; ``w_need`` (N,) is the least total at which the loop's V is
+    certified finite (an achievable split with a certified cost), ``w_floor`` (N,) the
+    largest total below which V is certified +inf (no split, or every split's loss above
+    the critical loss). ``kind`` is ``"certified"`` (loss-aware) or ``"de"`` (P1's J at DE
+    designs: upper bounds only, lo = hi).
+    """
+
+    w: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    w_need: np.ndarray
+    w_floor: np.ndarray
+    kind: str = "certified"
+
+    def take(self, idx) -> Curves:
+        return Curves(self.w[idx], self.lo[idx], self.hi[idx], self.w_need[idx],
+                      self.w_floor[idx], self.kind)
+
+
+def loop_costs(fleet: Fleet, tables: list[CostTable], la: LinkArrays, idx, w, *,
+               exact: bool = False):
+    """Bracket of V at totals ``w`` for loops ``idx`` (flat arrays of equal length).
+
+    Returns ``(lo, hi, split)``; ``exact`` evaluates the cost at the split's own loss
+    (:meth:`CostTable.exact`) instead of the loss grid's bracket.
+    """
+    idx = np.asarray(idx)
+    sp = split_bracket(la.take(idx), w)
+    lo = np.full(w.shape, np.inf)
+    hi = np.full(w.shape, np.inf)
+    groups = fleet.group[idx]
+    for g in np.unique(groups):
+        m = groups == g
+        x0 = fleet.initial_state[idx[m]]
+        tab = tables[int(g)]
+        lo_g, hi_g = tab.bracket(x0, sp.eps_lo[m], sp.eps_hi[m])
+        if exact:  # c(eps*) lies between c(eps_lo) and c(eps_hi): evaluate both exactly
+            for which, e in (("lo", sp.eps_lo[m]), ("hi", sp.eps_hi[m])):
+                fin = np.isfinite(e)
+                if fin.any():
+                    l_e, h_e, _ = tab.exact(x0[fin], e[fin])
+                    if which == "lo":
+                        lo_g = lo_g.copy()
+                        lo_g[fin] = np.maximum(lo_g[fin], l_e)
+                    else:
+                        hi_g = hi_g.copy()
+                        hi_g[fin] = h_e
+        lo[m], hi[m] = lo_g, hi_g
+    return lo, hi, sp
+
+
+def _bisect_need(fleet, tables, la, w0, which: str, iters: int = 26):
+    """Least total with a finite ``which`` end ('hi' or 'lo') of the cost bracket."""
+    n = fleet.n_loops
+    idx = np.arange(n)
+    a = np.full(n, 0.0)
+    b = np.full(n, w0)
+    lo_b, hi_b, _ = loop_costs(fleet, tables, la, idx, b)
+    fin_b = np.isfinite(hi_b if which == "hi" else lo_b)
+    for _ in range(iters):
+        mid = 0.5 * (a + b)
+        lo_m, hi_m, _ = loop_costs(fleet, tables, la, idx, mid)
+        ok = np.isfinite(hi_m if which == "hi" else lo_m)
+        b = np.where(ok, mid, b)
+        a = np.where(ok, a, mid)
+    return np.where(fin_b, b if which == "hi" else a, np.inf)
+
+
+def build_curves(fleet: Fleet, tables: list[CostTable], *, points: int = 48) -> Curves:
+    """Curves of every loop on a geometric grid from its least servable total to W_0."""
+    la = LinkArrays.from_fleet(fleet)
+    w0 = fleet.total_bandwidth_hz
+    n = fleet.n_loops
+    w_need = _bisect_need(fleet, tables, la, w0, "hi")
+    w_floor = _bisect_need(fleet, tables, la, w0, "lo")
+    w_floor = np.where(np.isfinite(w_floor), w_floor, w0)
+    start = np.where(np.isfinite(w_need), w_need, w0)
+    g = np.linspace(0.0, 1.0, points)[None, :]
+    w = start[:, None] * (w0 / start[:, None]) ** g
+    w[:, -1] = w0
+    idx = np.repeat(np.arange(n), points)
+    lo, hi, _ = loop_costs(fleet, tables, la, idx, w.ravel())
+    lo, hi = lo.reshape(n, points), hi.reshape(n, points)
+    # monotone by derivation: V(w) >= V(w') >= lo(w') for w <= w'; tighten lo from the right
+    lo = np.maximum.accumulate(lo[:, ::-1], axis=1)[:, ::-1]
+    hi = np.minimum.accumulate(hi, axis=1)  # a split for w is one for every larger total
+    return Curves(w, np.minimum(lo, hi), hi, w_need, w_floor)
+
+
+def convexity_report(curves: Curves, rtol: float = 1e-9) -> np.ndarray:
+    """Per loop: True when the upper curve is convex on its grid (finite part), i.e. every
+    slope is at most the next one, up to the bracket width and ``rtol``."""
+    w, hi, lo = curves.w, curves.hi, curves.lo
+    fin = np.isfinite(hi)
+    with np.errstate(invalid="ignore"):
+        slope = np.diff(hi, axis=1) / np.diff(w, axis=1)
+        width = (hi - lo)[:, 1:] / np.diff(w, axis=1)
+        ok = np.diff(slope, axis=1) >= -(2 * width[:, 1:] + rtol * np.abs(slope[:, 1:]))
+    valid = fin[:, 2:] & fin[:, 1:-1] & fin[:, :-2]
+    return np.all(ok | ~valid, axis=1)

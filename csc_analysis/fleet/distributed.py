@@ -1,0 +1,62 @@
+"""Where the per-chunk work of :mod:`.solve` runs: in-process, a local Dask cluster, or a
+scheduler given by address -- the same choices (and the same address check and error) as
+``csc sweep`` (:mod:`csc_analysis.sweep.runner`).
+
+Each loop's curve, refinement and design are independent, so a chunk of loops is one task;
+results come back to the calling process, which runs the price iterations (the reduction
+over loops of the best responses) on the gathered curves.
+"""
+
+from __future__ import annotations
+
+import logging
+
+from ..errors import InvalidArgumentError
+from ..sweep.runner import _connect
+
+
+class Executor:
+    """Context manager with ``map(fn, list_of_arg_tuples) -> list`` and a ``name``."""
+
+    def __init__(self, *, workers: int | None = None, scheduler: str | None = None,
+                 processes: bool = True, connect_timeout_s: float = 10.0) -> None:
+        if workers is not None and scheduler is not None:
+            raise InvalidArgumentError(f"give either workers or scheduler, not both; got "
+                                       f"workers = {workers!r}, scheduler = {scheduler!r}")
+        if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                    or workers < 1):
+            raise InvalidArgumentError(f"workers must be a positive integer, got {workers!r}")
+        self.workers, self.scheduler, self.processes = workers, scheduler, processes
+        self.timeout = connect_timeout_s
+        self.client = self.cluster = None
+        self.name = "in-process"
+
+    def __enter__(self) -> Executor:
+        if self.scheduler is not None:
+            self.client = _connect(self.scheduler, self.timeout)
+            self.name = f"Dask scheduler {self.scheduler}"
+        elif self.workers is not None:
+            from distributed import Client, LocalCluster
+
+            self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
+                                        processes=self.processes, dashboard_address=":0",
+                                        silence_logs=logging.ERROR)
+            self.client = Client(self.cluster, set_as_default=False)
+            kind = "processes" if self.processes else "threads"
+            self.name = f"local Dask cluster, {self.workers} workers ({kind})"
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.client is not None:
+            self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+    def map(self, fn, args: list[tuple]) -> list:
+        if self.client is None:
+            return [fn(*a) for a in args]
+        futures = [self.client.submit(fn, *a, pure=False) for a in args]
+        out = self.client.gather(futures)
+        for f in futures:
+            f.release()
+        return out

@@ -1,0 +1,232 @@
+"""Solve a fleet: curves (chunked over loops), feasibility, the allocation, the final designs.
+
+Pipeline (each step's facts are derived in its module):
+
+1. one :class:`~.costs.CostTable` per distinct plant (P*(eps) bracketed on a loss grid);
+2. the curves V_i on a geometric grid per loop (:func:`~.curves.build_curves`), computed
+   per chunk of loops -- in-process or on Dask (:mod:`.distributed`);
+3. feasibility: loop i needs at least ``w_need_i`` (the least total with an achievable
+   split whose loss is below the critical loss and a certified cost); if ``sum w_need >
+   W_0`` the fleet is ``infeasible``: the shortfall is ``sum w_need - W_0`` [Hz], and the
+   loops left unserved are those that the largest servable set (loops by increasing need)
+   leaves out, plus every loop with ``w_need > W_0`` (no share stabilises it);
+4. :func:`~.allocate.allocate` on the coarse curves, then once more on the curves refined
+   around each loop's allocation (local grid, costs evaluated at the split's own loss);
+5. each loop's design at its W_i: the split of least loss (certified bracket), the
+   loss-aware gain at that loss, its exact cost and mean-square stability.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import InvalidArgumentError
+from ..validation import check_choice
+from .allocate import Allocation, allocate
+from .costs import CostTable, cost_table
+from .curves import Curves, LinkArrays, build_curves, convexity_report, loop_costs
+from .scenario import Fleet
+
+COSTS = ("loss_aware", "p1")
+STATUSES = ("optimal", "bound", "infeasible")
+
+
+@dataclass(frozen=True)
+class SolveOptions:
+    """Grid sizes and tolerances (defaults for the CLI; tests use the same)."""
+
+    points: int = 48            # coarse curve grid per loop
+    #: (points, f) per refinement pass: a local grid on [W/f, W f] around the previous
+    #: allocation and the dual best response
+    refine: tuple[tuple[int, float], ...] = ((32, 1.25), (32, 1.05), (16, 1.01))
+    loss_points: int = 512      # loss grid of the cost tables
+    gap_tol: float = 1e-2       # status "optimal" when the certified relative gap is below
+    chunk: int = 2000           # loops per chunk
+
+
+@dataclass(frozen=True, eq=False)
+class FleetResult:
+    """Everything ``csc fleet`` reports (see the README's JSON table)."""
+
+    fleet: Fleet
+    status: str
+    allocation: Allocation | None
+    w: np.ndarray               # (N,) total per loop [Hz] (0 for unserved loops)
+    w_u: np.ndarray
+    w_d: np.ndarray
+    loss: np.ndarray
+    cost: np.ndarray            # exact cost of the loop's design (inf if unserved)
+    cost_lower: np.ndarray
+    stable: np.ndarray
+    w_need: np.ndarray
+    convex: np.ndarray
+    unserved: tuple[str, ...]
+    shortfall_hz: float
+    curves: Curves
+    cost_kind: str
+    seconds: float
+    executor: str
+    baselines: dict = field(default_factory=dict)
+
+    @property
+    def total_cost(self) -> float:
+        return float(np.sum(self.cost)) if self.status != "infeasible" else float("inf")
+
+
+def tables_for(fleet: Fleet, loss_points: int) -> list[CostTable]:
+    """One cost table per plant group."""
+    out = []
+    for t in fleet.templates:
+        out.append(cost_table(t.plant.a_tilde, t.plant.b_tilde, t.weights.q, t.weights.r,
+                              points=loss_points))
+    return out
+
+
+def _chunks(n: int, size: int) -> list[np.ndarray]:
+    return [np.arange(i, min(n, i + size)) for i in range(0, n, size)]
+
+
+def curves_chunk(fleet: Fleet, tables: list[CostTable], points: int) -> Curves:
+    """Curves of one chunk of loops (the unit of work on Dask)."""
+    return build_curves(fleet, tables, points=points)
+
+
+def refine_chunk(fleet: Fleet, tables: list[CostTable], curves: Curves, w_alloc: np.ndarray,
+                 seg_lo: np.ndarray, seg_hi: np.ndarray, points: int, factor: float) -> Curves:
+    """Merge a local grid into each loop's curve, with the costs evaluated at the split's
+    own loss (:meth:`~.costs.CostTable.exact`). The grid spans ``[w/f, w f]`` around the
+    allocation ``w`` and the segment ``[seg_lo, seg_hi]`` of the dual best response (the
+    lower bound is loose by the price times the width of that segment)."""
+    n = fleet.n_loops
+    w0 = fleet.total_bandwidth_hz
+    base = np.where(w_alloc > 0, w_alloc, curves.w[:, 0])
+    lo_w = np.maximum(np.minimum(base / factor, np.where(seg_lo > 0, seg_lo, base)),
+                      curves.w[:, 0])
+    hi_w = np.minimum(np.maximum(base * factor, seg_hi), w0)
+    t = np.linspace(0.0, 1.0, points)[None, :]
+    w = lo_w[:, None] * (hi_w / lo_w)[:, None] ** t
+    la = LinkArrays.from_fleet(fleet)
+    idx = np.repeat(np.arange(n), points)
+    lo, hi, _ = loop_costs(fleet, tables, la, idx, w.ravel(), exact=True)
+    ww = np.concatenate([curves.w, w], axis=1)
+    ll = np.concatenate([curves.lo, lo.reshape(n, points)], axis=1)
+    hh = np.concatenate([curves.hi, hi.reshape(n, points)], axis=1)
+    order = np.argsort(ww, axis=1, kind="stable")
+    ww = np.take_along_axis(ww, order, 1)
+    ll = np.maximum.accumulate(np.take_along_axis(ll, order, 1)[:, ::-1], axis=1)[:, ::-1]
+    hh = np.minimum.accumulate(np.take_along_axis(hh, order, 1), axis=1)
+    return Curves(ww, np.minimum(ll, hh), hh, curves.w_need, curves.w_floor, curves.kind)
+
+
+def design_chunk(fleet: Fleet, tables: list[CostTable], w: np.ndarray):
+    """Each loop's design at its total w: (w_u, loss, cost_lo, cost_hi)."""
+    la = LinkArrays.from_fleet(fleet)
+    lo, hi, sp = loop_costs(fleet, tables, la, np.arange(fleet.n_loops), w, exact=True)
+    return sp.w_u, sp.eps_hi, lo, hi
+
+
+def _concat(parts: list[Curves]) -> Curves:
+    g = max(p.w.shape[1] for p in parts)
+    if any(p.w.shape[1] != g for p in parts):  # pragma: no cover - same options per chunk
+        raise InvalidArgumentError("chunks returned curves of different grid sizes")
+    return Curves(*(np.concatenate([getattr(p, f) for p in parts]) for f in
+                    ("w", "lo", "hi", "w_need", "w_floor")), parts[0].kind)
+
+
+def _serve_set(w_need: np.ndarray, w0: float) -> np.ndarray:
+    order = np.argsort(w_need, kind="stable")
+    fits = np.cumsum(w_need[order]) <= w0
+    served = np.zeros(w_need.size, bool)
+    served[order[fits]] = True
+    return served & np.isfinite(w_need)
+
+
+def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions | None = None,
+                workers: int | None = None, scheduler: str | None = None,
+                baselines: bool = True) -> FleetResult:
+    """Allocate W_0 across the fleet (module docstring); ``workers``/``scheduler`` run the
+    per-chunk work on Dask (:mod:`.distributed`)."""
+    from .distributed import Executor
+
+    check_choice("cost", cost, COSTS)
+    opt = options or SolveOptions()
+    t0 = time.perf_counter()
+    w0 = fleet.total_bandwidth_hz
+    with Executor(workers=workers, scheduler=scheduler) as ex:
+        if cost == "p1":
+            from .p1cost import p1_curves
+
+            tables = tables_for(fleet, opt.loss_points)
+            curves = p1_curves(fleet, points=min(opt.points, 8))
+        else:
+            tables = tables_for(fleet, opt.loss_points)
+            parts = ex.map(curves_chunk, [(fleet.take(c), tables, opt.points)
+                                          for c in _chunks(fleet.n_loops, opt.chunk)])
+            curves = _concat(parts)
+        w_need = curves.w_need
+        served = _serve_set(w_need, w0)
+        need_all = float(np.sum(w_need)) if np.all(np.isfinite(w_need)) else float("inf")
+        n = fleet.n_loops
+        convex = convexity_report(curves)
+        nan = np.full(n, np.nan)
+        if not served.all():
+            unserved = tuple(fleet.names[i] for i in np.flatnonzero(~served))
+            short = need_all - w0 if np.isfinite(need_all) else float(
+                np.sum(np.where(np.isfinite(w_need), w_need, 0.0)) - w0)
+            return FleetResult(fleet, "infeasible", None, np.zeros(n), nan, nan, nan,
+                               np.full(n, np.inf), np.full(n, np.inf), np.zeros(n, bool),
+                               w_need, convex, unserved, max(short, 0.0), curves,
+                               curves.kind, time.perf_counter() - t0, ex.name)
+        evaluate = None
+        if cost == "loss_aware":
+            def evaluate(w):
+                parts = ex.map(design_chunk, [(fleet.take(c), tables, w[c])
+                                              for c in _chunks(n, opt.chunk)])
+                return None, np.concatenate([p[3] for p in parts])
+
+        alloc = first = allocate(curves, w0, evaluate=evaluate, gap_tol=opt.gap_tol,
+                                 convex=convex)
+        for pts, fac in (opt.refine if cost == "loss_aware" else ()):
+            s_lo, s_hi = alloc.extra["dual_segment"]
+            parts = ex.map(refine_chunk, [(fleet.take(c), tables, curves.take(c), alloc.w[c],
+                                           s_lo[c], s_hi[c], pts, fac)
+                                          for c in _chunks(n, opt.chunk)])
+            curves = _concat(parts)
+            alloc = allocate(curves, w0, evaluate=evaluate, gap_tol=opt.gap_tol, convex=convex)
+        if cost == "loss_aware":
+            parts = ex.map(design_chunk, [(fleet.take(c), tables, alloc.w[c])
+                                          for c in _chunks(n, opt.chunk)])
+            w_u = np.concatenate([p[0] for p in parts])
+            loss = np.concatenate([p[1] for p in parts])
+            c_lo = np.concatenate([p[2] for p in parts])
+            c_hi = np.concatenate([p[3] for p in parts])
+        else:
+            from .p1cost import p1_designs
+
+            w_u, loss, c_lo, c_hi = p1_designs(fleet, alloc.w)
+        executor = ex.name
+    upper = float(np.sum(c_hi))
+    lower = min(alloc.lower, upper)
+    gap = (upper - lower) / upper if upper > 0 else 0.0
+    extra = {k: v for k, v in alloc.extra.items() if k != "dual_segment"}
+    alloc = Allocation(alloc.w, c_hi, upper, lower, gap, alloc.price, alloc.history,
+                       alloc.method, extra | {"first_pass_gap": first.gap})
+    status = "optimal" if gap <= opt.gap_tol else "bound"
+    res = FleetResult(fleet, status, alloc, alloc.w, w_u, alloc.w - w_u, loss, c_hi, c_lo,
+                      np.isfinite(c_hi), w_need, convex, (), 0.0, curves, curves.kind,
+                      time.perf_counter() - t0, executor)
+    if baselines:
+        from .baselines import run_baselines
+
+        res = _with(res, baselines=run_baselines(res, tables))
+        res = _with(res, seconds=time.perf_counter() - t0)
+    return res
+
+
+def _with(res: FleetResult, **kw) -> FleetResult:
+    from dataclasses import replace
+
+    return replace(res, **kw)
