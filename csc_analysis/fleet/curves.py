@@ -237,18 +237,27 @@ def loop_costs(fleet: Fleet, tables: list[CostTable], la: LinkArrays, idx, w, *,
     return lo, hi, sp
 
 
-def _bisect_need(fleet, tables, la, w0, which: str, iters: int = 26):
-    """Least total with a finite ``which`` end ('hi' or 'lo') of the cost bracket."""
+#: the least-need search runs up to this multiple of W_0 (a loop needing more is reported
+#: with an infinite need: no bandwidth within reach serves it)
+NEED_CAP = 1e6
+
+
+def _bisect_need(fleet, tables, la, w0, which: str, iters: int = 40):
+    """Least total with a finite ``which`` end ('hi' or 'lo') of the cost bracket: geometric
+    bisection between the feasibility floor (:func:`min_total_bandwidth`, below which no split
+    exists) and ``NEED_CAP * W_0``. For 'hi' the returned total is servable (upper end of the
+    final interval); for 'lo' every total below it is certified unservable (lower end)."""
     n = fleet.n_loops
     idx = np.arange(n)
-    a = np.full(n, 0.0)
-    b = np.full(n, w0)
-    lo_b, hi_b, _ = loop_costs(fleet, tables, la, idx, b)
-    fin_b = np.isfinite(hi_b if which == "hi" else lo_b)
+    a = np.minimum(min_total_bandwidth(la), w0) * (1 - 1e-12)
+    b = np.full(n, w0 * NEED_CAP)
+    end = lambda w: loop_costs(fleet, tables, la, idx, w)[1 if which == "hi" else 0]  # noqa: E731
+    fin_b = np.isfinite(end(b))
+    fin_w0 = np.isfinite(end(np.full(n, w0)))
+    b = np.where(fin_w0, w0, b)     # most loops: search below W_0 only
     for _ in range(iters):
-        mid = 0.5 * (a + b)
-        lo_m, hi_m, _ = loop_costs(fleet, tables, la, idx, mid)
-        ok = np.isfinite(hi_m if which == "hi" else lo_m)
+        mid = np.sqrt(a * b)
+        ok = np.isfinite(end(mid))
         b = np.where(ok, mid, b)
         a = np.where(ok, a, mid)
     return np.where(fin_b, b if which == "hi" else a, np.inf)
@@ -261,8 +270,8 @@ def build_curves(fleet: Fleet, tables: list[CostTable], *, points: int = 48) -> 
     n = fleet.n_loops
     w_need = _bisect_need(fleet, tables, la, w0, "hi")
     w_floor = _bisect_need(fleet, tables, la, w0, "lo")
-    w_floor = np.where(np.isfinite(w_floor), w_floor, w0)
-    start = np.where(np.isfinite(w_need), w_need, w0)
+    w_floor = np.minimum(w_floor, w0)
+    start = np.where(w_need < w0, w_need, w0)
     g = np.linspace(0.0, 1.0, points)[None, :]
     w = start[:, None] * (w0 / start[:, None]) ** g
     w[:, -1] = w0

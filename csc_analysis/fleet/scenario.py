@@ -40,7 +40,7 @@ import numpy as np
 
 from ..errors import ScenarioError
 from ..model.sensing import uplink_arrival_rate
-from ..scenario import Scenario, from_dict, load, preset, read_toml
+from ..scenario import Scenario, load, preset, read_toml
 from ..validation import check_nonnegative_int, check_positive, check_positive_int
 
 _PATH_LOSS_KEYS = ("exponent", "reference_distance_m", "uplink_snr_db", "downlink_snr_db")
@@ -260,43 +260,30 @@ def load_fleet(path: str | Path) -> Fleet:
 
 
 def fleet_to_dict(fleet: Fleet) -> dict[str, Any]:
-    """The TOML layout, every loop written out in full (round-trips through load_fleet)."""
-    base = fleet.templates[0]
-    out: dict[str, Any] = {"name": fleet.name, "fleet": {
-        "total_bandwidth_hz": fleet.total_bandwidth_hz, "template": "table2"}}
+    """The TOML layout: each loop written as its differences from the Table II preset
+    (round-trips through :func:`load_fleet`)."""
+    ref = preset("table2").to_dict()
     loops = []
     for i in range(fleet.n_loops):
         d = fleet.loop_scenario(i).to_dict()
-        d.pop("assumptions", None)
-        d.pop("name", None)
         entry: dict[str, Any] = {"name": fleet.names[i]}
-        ref = base.to_dict()
         for sec, tab in d.items():
+            if not isinstance(tab, dict):
+                continue
             diff = {k: v for k, v in tab.items() if ref[sec].get(k) != v}
             diff.pop("total_bandwidth_hz", None)
             if diff:
                 entry[sec] = diff
         loops.append(entry)
-    if base.name != "table2":  # write the template in full into the first loop's base
-        out["fleet"].pop("template")
-        out["fleet"]["scenario"] = "__inline__"
-    out["loop"] = loops
-    return out
+    return {"name": fleet.name, "fleet": {"total_bandwidth_hz": fleet.total_bandwidth_hz,
+                                          "template": "table2"}, "loop": loops}
 
 
 def save_fleet(fleet: Fleet, path: str | Path) -> None:
-    """Write a fleet as TOML; templates other than Table II go to ``<stem>.loop.toml``."""
+    """Write a fleet as TOML (:func:`fleet_to_dict`)."""
     import tomli_w
 
-    from ..scenario import save
-
-    path = Path(path)
-    data = fleet_to_dict(fleet)
-    if data["fleet"].get("scenario") == "__inline__":
-        side = path.with_name(path.stem + ".loop.toml")
-        save(fleet.templates[0], side)
-        data["fleet"]["scenario"] = side.name
-    path.write_text(tomli_w.dumps(data))
+    Path(path).write_text(tomli_w.dumps(fleet_to_dict(fleet)))
 
 
 def random_fleet(n: int, seed: int, *, template: Scenario | None = None,
@@ -342,4 +329,4 @@ def random_fleet(n: int, seed: int, *, template: Scenario | None = None,
 
 
 __all__ = ["Fleet", "PathLoss", "fleet_from_dict", "fleet_from_scenarios", "fleet_to_dict",
-           "from_dict", "load_fleet", "random_fleet", "save_fleet"]
+           "load_fleet", "random_fleet", "save_fleet"]

@@ -76,12 +76,20 @@ class FleetResult:
         return float(np.sum(self.cost)) if self.status != "infeasible" else float("inf")
 
 
+_TABLES: dict[bytes, CostTable] = {}
+
+
 def tables_for(fleet: Fleet, loss_points: int) -> list[CostTable]:
-    """One cost table per plant group."""
+    """One cost table per plant group (kept for the process: a table depends only on the
+    plant, the weights and the grid size)."""
     out = []
     for t in fleet.templates:
-        out.append(cost_table(t.plant.a_tilde, t.plant.b_tilde, t.weights.q, t.weights.r,
-                              points=loss_points))
+        mats = (t.plant.a_tilde, t.plant.b_tilde, t.weights.q, np.atleast_2d(t.weights.r))
+        key = b"|".join(np.ascontiguousarray(m).tobytes() + str(m.shape).encode()
+                        for m in mats) + str(loss_points).encode()
+        if key not in _TABLES:
+            _TABLES[key] = cost_table(*mats, points=loss_points)
+        out.append(_TABLES[key])
     return out
 
 
@@ -141,7 +149,7 @@ def _serve_set(w_need: np.ndarray, w0: float) -> np.ndarray:
     fits = np.cumsum(w_need[order]) <= w0
     served = np.zeros(w_need.size, bool)
     served[order[fits]] = True
-    return served & np.isfinite(w_need)
+    return served & (w_need <= w0)
 
 
 def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions | None = None,
@@ -174,11 +182,10 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
         nan = np.full(n, np.nan)
         if not served.all():
             unserved = tuple(fleet.names[i] for i in np.flatnonzero(~served))
-            short = need_all - w0 if np.isfinite(need_all) else float(
-                np.sum(np.where(np.isfinite(w_need), w_need, 0.0)) - w0)
+            short = need_all - w0   # +inf when some loop is out of reach (NEED_CAP)
             return FleetResult(fleet, "infeasible", None, np.zeros(n), nan, nan, nan,
                                np.full(n, np.inf), np.full(n, np.inf), np.zeros(n, bool),
-                               w_need, convex, unserved, max(short, 0.0), curves,
+                               w_need, convex, unserved, short, curves,
                                curves.kind, time.perf_counter() - t0, ex.name)
         evaluate = None
         if cost == "loss_aware":
@@ -206,7 +213,7 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
         else:
             from .p1cost import p1_designs
 
-            w_u, loss, c_lo, c_hi = p1_designs(fleet, alloc.w)
+            w_u, loss, c_lo, c_hi, p1_stable = p1_designs(fleet, alloc.w)
         executor = ex.name
     upper = float(np.sum(c_hi))
     lower = min(alloc.lower, upper)
@@ -215,8 +222,9 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
     alloc = Allocation(alloc.w, c_hi, upper, lower, gap, alloc.price, alloc.history,
                        alloc.method, extra | {"first_pass_gap": first.gap})
     status = "optimal" if gap <= opt.gap_tol else "bound"
+    stable = np.isfinite(c_hi) if cost == "loss_aware" else p1_stable
     res = FleetResult(fleet, status, alloc, alloc.w, w_u, alloc.w - w_u, loss, c_hi, c_lo,
-                      np.isfinite(c_hi), w_need, convex, (), 0.0, curves, curves.kind,
+                      stable, w_need, convex, (), 0.0, curves, curves.kind,
                       time.perf_counter() - t0, executor)
     if baselines:
         from .baselines import run_baselines
