@@ -16,7 +16,7 @@ nbclient = pytest.importorskip("nbclient", reason="notebook extra not installed"
 
 NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
 EXPECTED = ("01_paper_reproduction", "02_derivations_and_errata", "03_bounds_vs_de",
-            "04_sensitivity_maps", "05_queue_model")
+            "04_sensitivity_maps", "05_queue_model", "06_fleet_allocation")
 
 
 def test_notebooks_present():

@@ -51,8 +51,9 @@ def _p1_equal(res, w_share: float) -> np.ndarray:
 
 
 def run_baselines(res, tables: list[CostTable], *, p1: bool | None = None) -> dict:
-    """``name -> {total_cost, unstable, unstable_loops, saved}``; ``saved`` is the baseline's
-    total minus the allocation's (inf when the baseline leaves a loop unstable)."""
+    """``name -> {total_cost, unstable, unstable_loops, saved, costs}``; ``saved`` is the
+    baseline's total minus the allocation's (inf when the baseline leaves a loop unstable),
+    ``costs`` the per-loop costs (N,)."""
     fleet = res.fleet
     n = fleet.n_loops
     w0 = fleet.total_bandwidth_hz
@@ -71,7 +72,7 @@ def run_baselines(res, tables: list[CostTable], *, p1: bool | None = None) -> di
         t = float(np.sum(c)) if not bad.any() else float("inf")
         out[k] = {"total_cost": t, "unstable": int(bad.sum()),
                   "unstable_loops": [fleet.names[i] for i in np.flatnonzero(bad)][:50],
-                  "saved": t - total}
+                  "saved": t - total, "costs": c}
     if not run_p1:
         out["p1_equal"] = {"total_cost": None, "unstable": None, "unstable_loops": [],
                            "saved": None, "skipped": f"more than {P1_BASELINE_MAX_LOOPS} "

@@ -96,7 +96,7 @@ class CostTable:
         hi = np.where(np.isnan(hi_e) | (k_hi >= m), np.inf, hi)
         return lo, hi
 
-    def exact(self, x0: np.ndarray, loss, *, steps: int = 4):
+    def exact(self, x0: np.ndarray, loss, *, steps: int = 2):
         """The cost at each loss itself, bracketed to ~1e-9: ``(lo, hi, gains)``.
 
         Batched policy iteration (fact 2) from the grid gain above each loss, scaled by

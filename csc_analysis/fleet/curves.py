@@ -187,10 +187,11 @@ class Curves:
     """Bracketed curves on per-loop grids: ``lo <= V(w) <= hi`` at each grid point (N, G).
 
     ``w`` rows increase; ``w_need`` (N,) is the least total at which the loop's V is
-    certified finite (an achievable split with a certified cost), ``w_floor`` (N,) the
-    largest total below which V is certified +inf (no split, or every split's loss above
-    the critical loss). ``kind`` is ``"certified"`` (loss-aware) or ``"de"`` (P1's J at DE
-    designs: upper bounds only, lo = hi).
+    certified finite (an achievable split with a certified cost; +inf beyond
+    ``NEED_CAP * W_0``), ``w_floor`` (N,) the total below which no split meets P1b and
+    Theorem 1's domain (:func:`min_total_bandwidth`; V = +inf there). ``kind`` is
+    ``"certified"`` (loss-aware) or ``"de"`` (P1's J at DE designs: upper bounds only,
+    lo = hi).
     """
 
     w: np.ndarray
@@ -242,7 +243,7 @@ def loop_costs(fleet: Fleet, tables: list[CostTable], la: LinkArrays, idx, w, *,
 NEED_CAP = 1e6
 
 
-def _bisect_need(fleet, tables, la, w0, which: str, iters: int = 40):
+def _bisect_need(fleet, tables, la, w0, which: str, iters: int = 32):
     """Least total with a finite ``which`` end ('hi' or 'lo') of the cost bracket: geometric
     bisection between the feasibility floor (:func:`min_total_bandwidth`, below which no split
     exists) and ``NEED_CAP * W_0``. For 'hi' the returned total is servable (upper end of the
@@ -263,18 +264,23 @@ def _bisect_need(fleet, tables, la, w0, which: str, iters: int = 40):
     return np.where(fin_b, b if which == "hi" else a, np.inf)
 
 
-def build_curves(fleet: Fleet, tables: list[CostTable], *, points: int = 48) -> Curves:
+def build_curves(fleet: Fleet, tables: list[CostTable], *, points: int = 48,
+                 share_cap: float = 64.0) -> Curves:
     """Curves of every loop on a geometric grid from its least servable total to W_0."""
     la = LinkArrays.from_fleet(fleet)
     w0 = fleet.total_bandwidth_hz
     n = fleet.n_loops
     w_need = _bisect_need(fleet, tables, la, w0, "hi")
-    w_floor = _bisect_need(fleet, tables, la, w0, "lo")
-    w_floor = np.minimum(w_floor, w0)
+    w_floor = np.minimum(min_total_bandwidth(la), w0)  # below it no split exists
     start = np.where(w_need < w0, w_need, w0)
-    g = np.linspace(0.0, 1.0, points)[None, :]
-    w = start[:, None] * (w0 / start[:, None]) ** g
-    w[:, -1] = w0
+    # geometric up to ``share_cap`` times the equal share, then W_0 itself: the last step
+    # (w_cap, W_0] keeps the lower bound valid (V >= lo(W_0) there) without spending points
+    # on shares no allocation gives
+    top = np.maximum(np.minimum(w0, share_cap * w0 / n), start)
+    g = np.linspace(0.0, 1.0, points - 1)[None, :]
+    w = np.concatenate([start[:, None] * (top / start)[:, None] ** g,
+                        np.full((n, 1), w0)], axis=1)
+    w = np.maximum.accumulate(w, axis=1)
     idx = np.repeat(np.arange(n), points)
     lo, hi, _ = loop_costs(fleet, tables, la, idx, w.ravel())
     lo, hi = lo.reshape(n, points), hi.reshape(n, points)
@@ -288,10 +294,14 @@ def convexity_report(curves: Curves, rtol: float = 1e-9) -> np.ndarray:
     """Per loop: True when the upper curve is convex on its grid (finite part), i.e. every
     slope is at most the next one, up to the bracket width and ``rtol``."""
     w, hi, lo = curves.w, curves.hi, curves.lo
-    fin = np.isfinite(hi)
-    with np.errstate(invalid="ignore"):
-        slope = np.diff(hi, axis=1) / np.diff(w, axis=1)
-        width = (hi - lo)[:, 1:] / np.diff(w, axis=1)
-        ok = np.diff(slope, axis=1) >= -(2 * width[:, 1:] + rtol * np.abs(slope[:, 1:]))
-    valid = fin[:, 2:] & fin[:, 1:-1] & fin[:, :-2]
-    return np.all(ok | ~valid, axis=1)
+    dw = np.diff(w, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        slope = np.where(dw > 0, np.diff(hi, axis=1) / dw, np.nan)
+        width = np.where(dw > 0, (hi - lo)[:, 1:] / dw, np.nan)
+    out = np.ones(w.shape[0], bool)
+    for i in range(w.shape[0]):  # per loop: drop repeated points and infinite values
+        keep = np.isfinite(slope[i]) & np.isfinite(width[i])
+        s, wd = slope[i][keep], width[i][keep]
+        if s.size >= 2:
+            out[i] = bool(np.all(np.diff(s) >= -(2 * wd[1:] + rtol * np.abs(s[1:]))))
+    return out

@@ -41,7 +41,7 @@ class SolveOptions:
     points: int = 48            # coarse curve grid per loop
     #: (points, f) per refinement pass: a local grid on [W/f, W f] around the previous
     #: allocation and the dual best response
-    refine: tuple[tuple[int, float], ...] = ((32, 1.25), (32, 1.05), (16, 1.01))
+    refine: tuple[tuple[int, float], ...] = ((32, 1.25), (24, 1.05), (16, 1.01))
     loss_points: int = 512      # loss grid of the cost tables
     gap_tol: float = 1e-2       # status "optimal" when the certified relative gap is below
     chunk: int = 2000           # loops per chunk
