@@ -163,7 +163,8 @@ def test_cli_infeasible_is_an_answer(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("argv", [["fleet", "--random", "0"], ["fleet", "--random", "-2"],
-                                  ["fleet", "--random", "2", "--cost", "nope"]])
+                                  ["fleet", "--random", "2", "--cost", "nope"],
+                                  ["fleet", "--random", "2", "--scheduler", "not an address"]])
 def test_cli_bad_input_exits_2(argv, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()

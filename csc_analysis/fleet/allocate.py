@@ -193,8 +193,9 @@ def knapsack(curves: Curves, w0: float, units: int = 2000, max_cells: int = 5e7)
 
 def allocate(curves: Curves, w0: float, *, evaluate: Callable | None = None,
              gap_tol: float = 1e-3, convex: np.ndarray | None = None,
-             knapsack_units: int = 2000) -> Allocation:
-    """Dual decomposition with the certified bracket; the knapsack where convexity fails."""
+             knapsack_units: int = 2000, fallback: bool = True) -> Allocation:
+    """Dual decomposition with the certified bracket; the knapsack where convexity fails
+    (``fallback``: only when some curve is not convex and the gap exceeds ``gap_tol``)."""
     lam, g, hist = maximise_dual(curves, w0)
     wp = _prev(curves.w)
     k = np.argmin(curves.lo + lam * wp, axis=1)
@@ -208,7 +209,7 @@ def allocate(curves: Curves, w0: float, *, evaluate: Callable | None = None,
     extra: dict = {"dual_segment": (wp[rows, k], curves.w[rows, k])}
     gap = (upper - lower) / upper if upper > 0 else 0.0
     nonconvex = convex is not None and not bool(np.all(convex))
-    if gap > gap_tol and nonconvex:
+    if fallback and gap > gap_tol and nonconvex:
         ks = knapsack(curves, w0, knapsack_units)
         if ks is None:
             extra["knapsack"] = "skipped: N x units above the memory cap"

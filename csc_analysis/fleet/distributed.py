@@ -12,7 +12,6 @@ from __future__ import annotations
 import logging
 
 from ..errors import InvalidArgumentError
-from ..sweep.runner import _connect
 
 
 class Executor:
@@ -33,6 +32,8 @@ class Executor:
 
     def __enter__(self) -> Executor:
         if self.scheduler is not None:
+            from ..sweep.runner import _connect  # the sweep's address check and error
+
             self.client = _connect(self.scheduler, self.timeout)
             self.name = f"Dask scheduler {self.scheduler}"
         elif self.workers is not None:

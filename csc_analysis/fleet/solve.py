@@ -194,15 +194,17 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
                                               for c in _chunks(n, opt.chunk)])
                 return None, np.concatenate([p[3] for p in parts])
 
+        passes = opt.refine if cost == "loss_aware" else ()
         alloc = first = allocate(curves, w0, evaluate=evaluate, gap_tol=opt.gap_tol,
-                                 convex=convex)
-        for pts, fac in (opt.refine if cost == "loss_aware" else ()):
+                                 convex=convex, fallback=not passes)
+        for j, (pts, fac) in enumerate(passes):
             s_lo, s_hi = alloc.extra["dual_segment"]
             parts = ex.map(refine_chunk, [(fleet.take(c), tables, curves.take(c), alloc.w[c],
                                            s_lo[c], s_hi[c], pts, fac)
                                           for c in _chunks(n, opt.chunk)])
             curves = _concat(parts)
-            alloc = allocate(curves, w0, evaluate=evaluate, gap_tol=opt.gap_tol, convex=convex)
+            alloc = allocate(curves, w0, evaluate=evaluate, gap_tol=opt.gap_tol, convex=convex,
+                             fallback=j == len(passes) - 1)
         if cost == "loss_aware":
             parts = ex.map(design_chunk, [(fleet.take(c), tables, alloc.w[c])
                                           for c in _chunks(n, opt.chunk)])

@@ -1,0 +1,69 @@
+"""Fleet allocation throughput: curves and whole allocation, in-process and on Dask.
+
+Usage::
+
+    nice -n 10 python benchmarks/bench_fleet.py --loops 1000
+    nice -n 10 python benchmarks/bench_fleet.py --loops 100000 --workers 2
+
+Prints one JSON object: seconds and loops per second for the curves alone (one chunk
+pass of ``build_curves``) and for the whole allocation (``solve_fleet`` without baselines:
+cost table, curves, three refinement passes, price iterations, designs), the cost of one
+price iteration (``dual_value`` on the final curves) and the certified gap.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--loops", type=int, default=1000)
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--skip-curves", action="store_true")
+    args = ap.parse_args()
+    from csc_analysis.fleet import SolveOptions, random_fleet, solve_fleet
+    from csc_analysis.fleet.allocate import dual_value
+    from csc_analysis.fleet.distributed import Executor
+    from csc_analysis.fleet.solve import _chunks, _concat, curves_chunk, tables_for
+
+    fleet = random_fleet(args.loops, args.seed)
+    opt = SolveOptions()
+    t = time.perf_counter()
+    tables = tables_for(fleet, opt.loss_points)
+    t_table = time.perf_counter() - t
+    out = {"loops": args.loops, "workers": args.workers, "table_seconds": t_table,
+           "cpu_count": os.cpu_count(), "load_average": os.getloadavg()[0]}
+    if not args.skip_curves:
+        with Executor(workers=args.workers) as ex:
+            t = time.perf_counter()
+            parts = ex.map(curves_chunk, [(fleet.take(c), tables, opt.points)
+                                          for c in _chunks(fleet.n_loops, opt.chunk)])
+            _concat(parts)
+            dt = time.perf_counter() - t
+        out |= {"curves_seconds": dt, "curves_loops_per_s": args.loops / dt}
+    t = time.perf_counter()
+    res = solve_fleet(fleet, options=opt, workers=args.workers, baselines=False)
+    dt = time.perf_counter() - t
+    a = res.allocation
+    reps = 20
+    t = time.perf_counter()
+    for _ in range(reps):
+        dual_value(res.curves, fleet.total_bandwidth_hz, a.price)
+    it = (time.perf_counter() - t) / reps
+    out |= {"solve_seconds": dt, "solve_loops_per_s": args.loops / dt, "status": res.status,
+            "gap": a.gap, "price_iterations": len(a.history),
+            "price_iteration_seconds": it, "grid_points_per_loop": int(res.curves.w.shape[1]),
+            "executor": res.executor, "total_cost": res.total_cost,
+            "stable_share": float(np.mean(res.stable))}
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
