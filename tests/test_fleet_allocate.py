@@ -155,3 +155,19 @@ def test_dual_bound_is_a_lower_bound_on_convex_curves():
     assert out.lower <= exact * (1 + 1e-12)
     assert out.upper >= exact * (1 - 1e-12)
     assert out.gap < 0.1
+
+
+def test_p1_cost_option_brackets_the_de_curves():
+    from csc_analysis.model.design import P1Problem
+    from csc_analysis.optimize import solve_p1
+
+    fleet = random_fleet(2, 5, bandwidth_per_loop_hz=1e6)
+    res = solve_fleet(fleet, cost="p1", baselines=False)
+    a = res.allocation
+    assert res.cost_kind == "de" and a.lower <= a.upper
+    assert np.sum(res.w) <= fleet.total_bandwidth_hz * (1 + 1e-12)
+    # each loop's cost is P1's J of a DE design at its total, re-solved independently
+    for i in range(2):
+        sc = fleet.loop_scenario(i).with_overrides({"network.total_bandwidth_hz": res.w[i]})
+        r = solve_p1(P1Problem.from_scenario(sc), seed=0, settings=sc.de)
+        assert r.feasible and res.cost[i] == pytest.approx(r.cost, rel=1e-9)
