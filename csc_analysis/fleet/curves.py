@@ -200,10 +200,12 @@ class Curves:
     w_need: np.ndarray
     w_floor: np.ndarray
     kind: str = "certified"
+    monotone: np.ndarray | None = None   # (N,) the monotonicity check on the raw brackets
 
     def take(self, idx) -> Curves:
         return Curves(self.w[idx], self.lo[idx], self.hi[idx], self.w_need[idx],
-                      self.w_floor[idx], self.kind)
+                      self.w_floor[idx], self.kind,
+                      None if self.monotone is None else self.monotone[idx])
 
 
 def loop_costs(fleet: Fleet, tables: list[CostTable], la: LinkArrays, idx, w, *,
@@ -284,10 +286,15 @@ def build_curves(fleet: Fleet, tables: list[CostTable], *, points: int = 48,
     idx = np.repeat(np.arange(n), points)
     lo, hi, _ = loop_costs(fleet, tables, la, idx, w.ravel())
     lo, hi = lo.reshape(n, points), hi.reshape(n, points)
+    # the derivation says V is non-increasing; check it on the raw brackets: a larger total
+    # whose certified lower end exceeds a smaller total's achievable cost would contradict it
+    with np.errstate(invalid="ignore"):
+        bad = (lo[:, 1:] > hi[:, :-1] * (1 + 1e-9)) & np.isfinite(hi[:, :-1])
+    monotone = ~bad.any(axis=1)
     # monotone by derivation: V(w) >= V(w') >= lo(w') for w <= w'; tighten lo from the right
     lo = np.maximum.accumulate(lo[:, ::-1], axis=1)[:, ::-1]
     hi = np.minimum.accumulate(hi, axis=1)  # a split for w is one for every larger total
-    return Curves(w, np.minimum(lo, hi), hi, w_need, w_floor)
+    return Curves(w, np.minimum(lo, hi), hi, w_need, w_floor, monotone=monotone)
 
 
 def convexity_report(curves: Curves, rtol: float = 1e-9) -> np.ndarray:

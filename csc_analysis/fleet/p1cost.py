@@ -46,11 +46,15 @@ def p1_curves(fleet: Fleet, *, points: int = 8) -> Curves:
     idx = np.repeat(np.arange(n), points)
     res = _solve(fleet, idx, w.ravel())
     j = np.array([r.cost if r.feasible else np.inf for r in res]).reshape(n, points)
+    # min P1 is non-increasing in the budget; a DE curve that rises shows DE's suboptimality
+    with np.errstate(invalid="ignore"):
+        monotone = ~((j[:, 1:] > j[:, :-1]) & np.isfinite(j[:, :-1])).any(axis=1)
     j = np.minimum.accumulate(j, axis=1)
     fin = np.isfinite(j)
     first = np.where(fin.any(axis=1), np.argmax(fin, axis=1), -1)
     w_need = np.where(first >= 0, w[np.arange(n), np.maximum(first, 0)], np.inf)
-    return Curves(w, j, j, w_need, np.where(first >= 0, start, w0), kind="de")
+    return Curves(w, j, j, w_need, np.where(first >= 0, start, w0), kind="de",
+                  monotone=monotone)
 
 
 def p1_designs(fleet: Fleet, w: np.ndarray):

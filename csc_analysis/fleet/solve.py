@@ -126,7 +126,8 @@ def refine_chunk(fleet: Fleet, tables: list[CostTable], curves: Curves, w_alloc:
     ww = np.take_along_axis(ww, order, 1)
     ll = np.maximum.accumulate(np.take_along_axis(ll, order, 1)[:, ::-1], axis=1)[:, ::-1]
     hh = np.minimum.accumulate(np.take_along_axis(hh, order, 1), axis=1)
-    return Curves(ww, np.minimum(ll, hh), hh, curves.w_need, curves.w_floor, curves.kind)
+    return Curves(ww, np.minimum(ll, hh), hh, curves.w_need, curves.w_floor, curves.kind,
+                  curves.monotone)
 
 
 def design_chunk(fleet: Fleet, tables: list[CostTable], w: np.ndarray):
@@ -140,8 +141,10 @@ def _concat(parts: list[Curves]) -> Curves:
     g = max(p.w.shape[1] for p in parts)
     if any(p.w.shape[1] != g for p in parts):  # pragma: no cover - same options per chunk
         raise InvalidArgumentError("chunks returned curves of different grid sizes")
+    mono = (None if any(p.monotone is None for p in parts)
+            else np.concatenate([p.monotone for p in parts]))
     return Curves(*(np.concatenate([getattr(p, f) for p in parts]) for f in
-                    ("w", "lo", "hi", "w_need", "w_floor")), parts[0].kind)
+                    ("w", "lo", "hi", "w_need", "w_floor")), parts[0].kind, mono)
 
 
 def _serve_set(w_need: np.ndarray, w0: float) -> np.ndarray:

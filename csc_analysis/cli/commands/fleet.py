@@ -54,6 +54,9 @@ def result_json(res) -> dict:
         "seconds": res.seconds,
         "shortfall_hz": res.shortfall_hz, "unserved": list(res.unserved),
         "method": None if a is None else a.method, "cost_kind": res.cost_kind,
+        "checks": {"convex_loops": int(np.sum(res.convex)),
+                   "monotone_loops": None if res.curves.monotone is None
+                   else int(np.sum(res.curves.monotone))},
         "executor": res.executor,
     }
 
