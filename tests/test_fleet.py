@@ -120,6 +120,12 @@ def test_infeasible_fleet_names_the_loops_and_the_shortfall():
     need = dict(zip(f.names, res.w_need, strict=True))
     served = [n for n in f.names if n not in res.unserved]
     assert min(need[n] for n in res.unserved) >= max(need[n] for n in served)
+    # the served loops still share W_0, each at least its need, all stable
+    ok = np.array([n in served for n in f.names])
+    assert np.sum(res.w) <= f.total_bandwidth_hz * (1 + 1e-12)
+    assert np.all(res.w[ok] >= res.w_need[ok] * (1 - 1e-12)) and np.all(res.stable[ok])
+    assert np.all(res.w[~ok] == 0) and not res.stable[~ok].any()
+    assert res.allocation.lower <= res.allocation.upper
 
 
 def test_unstabilisable_loop_is_named():

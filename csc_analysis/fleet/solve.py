@@ -9,7 +9,8 @@ Pipeline (each step's facts are derived in its module):
    split whose loss is below the critical loss and a certified cost); if ``sum w_need >
    W_0`` the fleet is ``infeasible``: the shortfall is ``sum w_need - W_0`` [Hz], and the
    loops left unserved are those that the largest servable set (loops by increasing need)
-   leaves out, plus every loop with ``w_need > W_0`` (no share stabilises it);
+   leaves out, plus every loop with ``w_need > W_0`` (no share stabilises it); the served
+   ones share W_0 by steps 4-5;
 4. :func:`~.allocate.allocate` on the coarse curves, then once more on the curves refined
    around each loop's allocation (local grid, costs evaluated at the split's own loss);
 5. each loop's design at its W_i: the split of least loss (certified bracket), the
@@ -157,16 +158,24 @@ def _serve_set(w_need: np.ndarray, w0: float) -> np.ndarray:
 
 def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions | None = None,
                 workers: int | None = None, scheduler: str | None = None,
-                baselines: bool = True) -> FleetResult:
+                baselines: bool = True, _executor=None) -> FleetResult:
     """Allocate W_0 across the fleet (module docstring); ``workers``/``scheduler`` run the
-    per-chunk work on Dask (:mod:`.distributed`)."""
+    per-chunk work on Dask (:mod:`.distributed`).
+
+    An infeasible fleet (status ``infeasible``) still gets an allocation of W_0 among the
+    loops that can be served (the largest servable set), by the same method; the others
+    get nothing and are named in ``unserved``."""
+    import contextlib
+
     from .distributed import Executor
 
     check_choice("cost", cost, COSTS)
     opt = options or SolveOptions()
     t0 = time.perf_counter()
     w0 = fleet.total_bandwidth_hz
-    with Executor(workers=workers, scheduler=scheduler) as ex:
+    ctx = (contextlib.nullcontext(_executor) if _executor is not None
+           else Executor(workers=workers, scheduler=scheduler))
+    with ctx as ex:
         if cost == "p1":
             from .p1cost import p1_curves
 
@@ -186,8 +195,17 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
         if not served.all():
             unserved = tuple(fleet.names[i] for i in np.flatnonzero(~served))
             short = need_all - w0   # +inf when some loop is out of reach (NEED_CAP)
-            return FleetResult(fleet, "infeasible", None, np.zeros(n), nan, nan, nan,
-                               np.full(n, np.inf), np.full(n, np.inf), np.zeros(n, bool),
+            w, w_u, loss = np.zeros(n), nan.copy(), nan.copy()
+            c_lo, c_hi, stable = np.full(n, np.inf), np.full(n, np.inf), np.zeros(n, bool)
+            sub = None
+            if served.any():  # the servable loops share W_0 at least cost (same method)
+                keep = np.flatnonzero(served)
+                sub = solve_fleet(fleet.take(keep), cost=cost, options=opt, baselines=False,
+                                  _executor=ex)
+                w[keep], w_u[keep], loss[keep] = sub.w, sub.w_u, sub.loss
+                c_lo[keep], c_hi[keep], stable[keep] = sub.cost_lower, sub.cost, sub.stable
+            return FleetResult(fleet, "infeasible", None if sub is None else sub.allocation,
+                               w, w_u, w - w_u, loss, c_hi, c_lo, stable,
                                w_need, convex, unserved, short, curves,
                                curves.kind, time.perf_counter() - t0, ex.name)
         evaluate = None
