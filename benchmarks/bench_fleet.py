@@ -42,6 +42,13 @@ def main() -> None:
            "cpu_count": os.cpu_count(), "load_average": os.getloadavg()[0]}
     if not args.skip_curves:
         with Executor(workers=args.workers) as ex:
+            if ex.client is not None:  # what one Dask round trip costs (the price reduction
+                # runs in the client because this is more than the reduction itself)
+                ex.map(abs, [(1,)] * 2)
+                t = time.perf_counter()
+                for _ in range(20):
+                    ex.map(abs, [(1,)] * 2)
+                out["dask_round_trip_seconds"] = (time.perf_counter() - t) / 20
             t = time.perf_counter()
             parts = ex.map(curves_chunk, [(fleet.take(c), tables, opt.points)
                                           for c in _chunks(fleet.n_loops, opt.chunk)])
