@@ -40,16 +40,18 @@ control.initial_state = [-50.0, 0.0, 0.0]
 
 def test_fleet_file_round_trip(tmp_path):
     p = tmp_path / "f.toml"
-    p.write_text(FLEET_TOML)
+    p.write_text(FLEET_TOML + '[[loop]]\nname = "heavy"\nweights.r = [[2.0]]\n')
     f = load_fleet(p)
-    assert f.names == ("near", "far") and f.total_bandwidth_hz == 3e6
+    assert len(f.templates) == 2 and list(f.group) == [0, 0, 1]   # own weights: own group
+    assert f.names == ("near", "far", "heavy") and f.total_bandwidth_hz == 3e6
     assert f.snr_u_db[0] == pytest.approx(30.0 - 30.0 * np.log10(2.0))
     assert f.initial_state[1, 0] == -50.0
     save_fleet(f, tmp_path / "g.toml")
     g = load_fleet(tmp_path / "g.toml")
     for name in ("snr_u_db", "snr_d_db", "initial_state", "lambda_u", "d_max_s"):
         assert np.allclose(getattr(f, name), getattr(g, name))
-    assert g.names == f.names
+    assert g.names == f.names and list(g.group) == [0, 0, 1]
+    assert g.templates[1].weights.r[0, 0] == 2.0
 
 
 @pytest.mark.parametrize("text, match", [
