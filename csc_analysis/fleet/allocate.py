@@ -73,30 +73,45 @@ def dual_value(curves: Curves, w0: float, lam: float):
     return float(np.sum(val[rows, k]) - lam * w0), float(np.sum(used) - w0), used
 
 
+def _price_scale(curves: Curves) -> float:
+    """A typical |dV/dW| [cost/Hz]: where the bracketing of the price starts."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.abs(np.diff(curves.hi, axis=1) / np.diff(curves.w, axis=1))
+    s = s[np.isfinite(s) & (s > 0)]
+    return float(np.median(s)) if s.size else 1.0
+
+
+def _bracket(excess, start: float):
+    """(lo, hi) with excess(lo) > 0 >= excess(hi), by factors of 4 from ``start``."""
+    lo, hi = 0.0, start
+    if excess(hi) > 0:
+        while excess(hi) > 0 and hi < 1e300:
+            lo, hi = hi, hi * 4.0
+        return lo, hi
+    cand = hi / 4.0
+    while cand > 1e-300 and excess(cand) <= 0:
+        hi, cand = cand, cand / 4.0
+    return (cand if cand > 1e-300 else 0.0), hi
+
+
 def maximise_dual(curves: Curves, w0: float, iters: int = 200):
     """Bisection on the price (geometric, then arithmetic); returns (best lambda, g, history)."""
     hist = []
-    g0, s0, _ = dual_value(curves, w0, 0.0)
-    hist.append((0.0, g0, s0))
-    best = (0.0, g0)
-    if s0 <= 0:
-        return 0.0, g0, np.array(hist)
-    lo, hi = 0.0, 1e-12
-    while True:
-        g, s, _ = dual_value(curves, w0, hi)
-        hist.append((hi, g, s))
+    best = [0.0, -np.inf]
+
+    def excess(lam):
+        g, s, _ = dual_value(curves, w0, lam)
+        hist.append((lam, g, s))
         if g > best[1]:
-            best = (hi, g)
-        if s <= 0 or hi > 1e300:
-            break
-        lo, hi = hi, hi * 4.0
+            best[:] = [lam, g]
+        return s
+
+    if excess(0.0) <= 0:
+        return 0.0, best[1], np.array(hist)
+    lo, hi = _bracket(excess, _price_scale(curves))
     for _ in range(iters):
         mid = 0.5 * (lo + hi) if lo > 0 and hi / lo < 1.01 else np.sqrt(max(lo, 1e-300) * hi)
-        g, s, _ = dual_value(curves, w0, mid)
-        hist.append((mid, g, s))
-        if g > best[1]:
-            best = (mid, g)
-        if s > 0:
+        if excess(mid) > 0:
             lo = mid
         else:
             hi = mid
@@ -119,9 +134,7 @@ def primal(curves: Curves, w0: float, evaluate: Callable | None = None):
         w_a, c_a = _responses(curves, 0.0)
         lam_a = lam_b = 0.0
     else:
-        lo, hi = 0.0, 1e-12
-        while use(hi) > w0 and hi < 1e300:
-            lo, hi = hi, hi * 4.0
+        lo, hi = _bracket(lambda lam: use(lam) - w0, _price_scale(curves))
         for _ in range(200):
             mid = 0.5 * (lo + hi) if lo > 0 and hi / lo < 1.01 else np.sqrt(max(lo, 1e-300) * hi)
             if use(mid) > w0:
