@@ -6,7 +6,8 @@ Usage::
     nice -n 10 python benchmarks/bench_fleet.py --loops 100000 --workers 2
 
 Prints one JSON object: seconds and loops per second for the curves alone (one chunk
-pass of ``build_curves``) and for the whole allocation (``solve_fleet`` without baselines:
+pass of ``build_curves``) and for the whole allocation (wall time, and the CPU time of this
+process: on a shared machine judge in-process runs by it) (``solve_fleet`` without baselines:
 cost table, curves, three refinement passes, price iterations, designs), the cost of one
 price iteration (``dual_value`` on the final curves) and the certified gap.
 """
@@ -55,16 +56,17 @@ def main() -> None:
             _concat(parts)
             dt = time.perf_counter() - t
         out |= {"curves_seconds": dt, "curves_loops_per_s": args.loops / dt}
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     res = solve_fleet(fleet, options=opt, workers=args.workers, baselines=False)
-    dt = time.perf_counter() - t
+    dt, cpu = time.perf_counter() - t, time.process_time() - c
     a = res.allocation
     reps = 20
     t = time.perf_counter()
     for _ in range(reps):
         dual_value(res.curves, fleet.total_bandwidth_hz, a.price)
     it = (time.perf_counter() - t) / reps
-    out |= {"solve_seconds": dt, "solve_loops_per_s": args.loops / dt, "status": res.status,
+    out |= {"solve_seconds": dt, "solve_loops_per_s": args.loops / dt,
+            "solve_cpu_seconds_this_process": cpu, "status": res.status,
             "gap": a.gap, "price_iterations": len(a.history),
             "price_iteration_seconds": it, "grid_points_per_loop": int(res.curves.w.shape[1]),
             "executor": res.executor, "total_cost": res.total_cost,
