@@ -8,10 +8,12 @@
   cost is the gain's exact expected infinite-horizon cost at that loss (``x0'P_K x0``,
   +inf when the gain is not mean-square stable at it: P1 does not ask for stability).
 
-The first two use the loss-aware design at each share (split of least loss, loss-aware
-gain), as the allocation does, so their difference is the allocation alone. A loop is
-``unstable`` when its cost is +inf (its share is below its need, or the P1 gain is not
-mean-square stable at its loss).
+The first two use the allocation's own design at each share (loss-aware: split of least
+loss and loss-aware gain; with the ``p1`` cost: P1's DE design and its J), so their
+difference is the allocation alone; with the ``p1`` cost, ``equal`` is the paper's design
+at an equal share and ``p1_equal`` is not repeated. A loop is ``unstable`` when its cost is
++inf (its share is below its need, or P1 has no feasible design there) or its gain is not
+mean-square stable at its loss.
 """
 
 from __future__ import annotations
@@ -52,8 +54,8 @@ def _p1_equal(res, w_share: float) -> np.ndarray:
 
 def run_baselines(res, tables: list[CostTable], *, p1: bool | None = None) -> dict:
     """``name -> {total_cost, unstable, unstable_loops, saved, costs}``; ``saved`` is the
-    baseline's total minus the allocation's (inf when the baseline leaves a loop unstable),
-    ``costs`` the per-loop costs (N,)."""
+    baseline's total minus the allocation's (inf when a loop of the baseline has no finite
+    cost), ``costs`` the per-loop costs (N,)."""
     fleet = res.fleet
     n = fleet.n_loops
     w0 = fleet.total_bandwidth_hz
@@ -63,17 +65,27 @@ def run_baselines(res, tables: list[CostTable], *, p1: bool | None = None) -> di
         shares["proportional"] = w0 * need / float(np.sum(need))
     out = {}
     total = res.total_cost
-    costs = {k: _loss_aware_at(res, tables, w) for k, w in shares.items()}
-    run_p1 = (n <= P1_BASELINE_MAX_LOOPS) if p1 is None else p1
-    if run_p1:
-        costs["p1_equal"] = _p1_equal(res, w0 / n)
+    unstable = {}
+    if res.cost_kind == "de":  # the p1 cost: P1's J at the DE design of each share
+        from .p1cost import p1_designs
+
+        costs = {}
+        for k, w in shares.items():
+            _, _, _, c, st = p1_designs(fleet, w)
+            costs[k], unstable[k] = c, ~st
+        run_p1 = False   # "equal" is the paper's design at an equal share here
+    else:
+        costs = {k: _loss_aware_at(res, tables, w) for k, w in shares.items()}
+        run_p1 = (n <= P1_BASELINE_MAX_LOOPS) if p1 is None else p1
+        if run_p1:
+            costs["p1_equal"] = _p1_equal(res, w0 / n)
     for k, c in costs.items():
-        bad = ~np.isfinite(c)
-        t = float(np.sum(c)) if not bad.any() else float("inf")
+        bad = ~np.isfinite(c) | unstable.get(k, False)
+        t = float(np.sum(c))   # +inf when a loop has no finite cost
         out[k] = {"total_cost": t, "unstable": int(bad.sum()),
                   "unstable_loops": [fleet.names[i] for i in np.flatnonzero(bad)][:50],
                   "saved": t - total, "costs": c}
-    if not run_p1:
+    if not run_p1 and res.cost_kind != "de":
         out["p1_equal"] = {"total_cost": None, "unstable": None, "unstable_loops": [],
                            "saved": None, "skipped": f"more than {P1_BASELINE_MAX_LOOPS} "
                            "loops (one DE per loop)"}
