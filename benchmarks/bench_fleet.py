@@ -51,8 +51,9 @@ def main() -> None:
                     ex.map(abs, [(1,)] * 2)
                 out["dask_round_trip_seconds"] = (time.perf_counter() - t) / 20
             t = time.perf_counter()
+            size = ex.chunk_size(fleet.n_loops, opt.chunk)
             parts = ex.map(curves_chunk, [(fleet.take(c), tables, opt.points)
-                                          for c in _chunks(fleet.n_loops, opt.chunk)])
+                                          for c in _chunks(fleet.n_loops, size)])
             _concat(parts)
             dt = time.perf_counter() - t
         out |= {"curves_seconds": dt, "curves_loops_per_s": args.loops / dt}

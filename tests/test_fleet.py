@@ -143,12 +143,17 @@ def test_unstabilisable_loop_is_named():
 
 
 def test_local_dask_cluster_gives_the_in_process_result():
+    from csc_analysis.fleet import SolveOptions
+
     f = random_fleet(4, 9)
-    a = solve_fleet(f, baselines=False)
-    b = solve_fleet(f, baselines=False, workers=1)   # one worker process
+    a = solve_fleet(f, baselines=False)                       # one chunk of 4
+    two = SolveOptions(chunk=2)
+    c = solve_fleet(f, baselines=False, options=two)           # two chunks: same numbers
+    b = solve_fleet(f, baselines=False, workers=1, options=two)  # one worker process, 2 tasks
     assert b.executor.startswith("local Dask cluster")
-    assert np.array_equal(a.w, b.w) and np.array_equal(a.cost, b.cost)
-    assert a.allocation.lower == b.allocation.lower
+    for r in (b, c):
+        assert np.array_equal(a.w, r.w) and np.array_equal(a.cost, r.cost)
+        assert a.allocation.lower == r.allocation.lower
 
 
 def test_cli_json_keys(capsys):

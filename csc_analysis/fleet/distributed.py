@@ -29,6 +29,7 @@ class Executor:
         self.timeout = connect_timeout_s
         self.client = self.cluster = None
         self.name = "in-process"
+        self.n_workers = 1
 
     def __enter__(self) -> Executor:
         if self.scheduler is not None:
@@ -36,6 +37,7 @@ class Executor:
 
             self.client = _connect(self.scheduler, self.timeout)
             self.name = f"Dask scheduler {self.scheduler}"
+            self.n_workers = max(1, len(self.client.nthreads()))
         elif self.workers is not None:
             from distributed import Client, LocalCluster
 
@@ -45,6 +47,7 @@ class Executor:
             self.client = Client(self.cluster, set_as_default=False)
             kind = "processes" if self.processes else "threads"
             self.name = f"local Dask cluster, {self.workers} workers ({kind})"
+            self.n_workers = self.workers
         return self
 
     def __exit__(self, *exc) -> None:
@@ -52,6 +55,13 @@ class Executor:
             self.client.close()
         if self.cluster is not None:
             self.cluster.close()
+
+    def chunk_size(self, n_loops: int, largest: int) -> int:
+        """Loops per task: at most ``largest``, and small enough for about four tasks per
+        worker (load balance) when the work runs on Dask."""
+        if self.client is None:
+            return largest
+        return int(min(largest, max(100, -(-n_loops // (4 * self.n_workers)))))
 
     def map(self, fn, args: list[tuple]) -> list:
         if self.client is None:

@@ -45,7 +45,7 @@ class SolveOptions:
     refine: tuple[tuple[int, float], ...] = ((32, 1.25), (24, 1.05), (16, 1.01))
     loss_points: int = 512      # loss grid of the cost tables
     gap_tol: float = 1e-2       # status "optimal" when the certified relative gap is below
-    chunk: int = 2000           # loops per chunk
+    chunk: int = 2000           # loops per chunk (at most; smaller on Dask for balance)
 
 
 @dataclass(frozen=True, eq=False)
@@ -176,6 +176,7 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
     ctx = (contextlib.nullcontext(_executor) if _executor is not None
            else Executor(workers=workers, scheduler=scheduler))
     with ctx as ex:
+        chunk = ex.chunk_size(fleet.n_loops, opt.chunk)
         if cost == "p1":
             from .p1cost import p1_curves
 
@@ -184,7 +185,7 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
         else:
             tables = tables_for(fleet, opt.loss_points)
             parts = ex.map(curves_chunk, [(fleet.take(c), tables, opt.points)
-                                          for c in _chunks(fleet.n_loops, opt.chunk)])
+                                          for c in _chunks(fleet.n_loops, chunk)])
             curves = _concat(parts)
         w_need = curves.w_need
         served = _serve_set(w_need, w0)
@@ -212,7 +213,7 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
         if cost == "loss_aware":
             def evaluate(w):
                 parts = ex.map(design_chunk, [(fleet.take(c), tables, w[c])
-                                              for c in _chunks(n, opt.chunk)])
+                                              for c in _chunks(n, chunk)])
                 return None, np.concatenate([p[3] for p in parts])
 
         passes = opt.refine if cost == "loss_aware" else ()
@@ -222,13 +223,13 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
             s_lo, s_hi = alloc.extra["dual_segment"]
             parts = ex.map(refine_chunk, [(fleet.take(c), tables, curves.take(c), alloc.w[c],
                                            s_lo[c], s_hi[c], pts, fac)
-                                          for c in _chunks(n, opt.chunk)])
+                                          for c in _chunks(n, chunk)])
             curves = _concat(parts)
             alloc = allocate(curves, w0, evaluate=evaluate, gap_tol=opt.gap_tol, convex=convex,
                              fallback=j == len(passes) - 1)
         if cost == "loss_aware":
             parts = ex.map(design_chunk, [(fleet.take(c), tables, alloc.w[c])
-                                          for c in _chunks(n, opt.chunk)])
+                                          for c in _chunks(n, chunk)])
             w_u = np.concatenate([p[0] for p in parts])
             loss = np.concatenate([p[1] for p in parts])
             c_lo = np.concatenate([p[2] for p in parts])
