@@ -16,6 +16,7 @@ import pytest
 
 from csc_analysis.report import ReportGrids, build_report, caption
 from csc_analysis.report.browser import check_in_browser, find_chromium
+from csc_analysis.report.build import DEFAULT_EXTRA_SECTIONS
 from csc_analysis.report.html import Section, esc, render
 from csc_analysis.scenario import table2
 from csc_analysis.sweep import open_sweep
@@ -30,7 +31,8 @@ GRIDS = ReportGrids(main={"control.rho": [0.99, 0.999], "network.d_max_s": [0.08
 def report(tmp_path_factory):
     out = tmp_path_factory.mktemp("report")
     sc = table2().with_overrides({"de.max_generations": 40})
-    return build_report(out, scenario=sc, fast=True, grids=GRIDS, extra_sections=[_extra])
+    return build_report(out, scenario=sc, fast=True, grids=GRIDS,
+                        extra_sections=[*DEFAULT_EXTRA_SECTIONS, _extra])
 
 
 def _extra(ctx) -> Section:
@@ -41,9 +43,32 @@ def _extra(ctx) -> Section:
                    data={"headlines": [(f"The hook saw {n} main-sweep points.", "extra")]})
 
 
+def test_certification_and_fleet_sections_hold_their_own_numbers(report):
+    """The default extra sections: every bracket is ordered, every incumbent verified, the
+    DE gap is (J_DE - lower) / J_DE of the recorded numbers, the fleet's dual bound is below
+    its allocation's cost, and their figures are on disk."""
+    sec = {s.id: s for s in report.sections}
+    assert sec["certify"].available and sec["fleet"].available
+    cert = json.loads((report.path.parent / "certify.json").read_text())
+    assert cert
+    for label, r in cert.items():
+        if r["status"] == "infeasible":
+            continue
+        assert r["verified"] is True, label
+        assert r["lower"] <= r["upper"] * (1 + 1e-9), label
+        if r["de_gap"] is not None:
+            assert r["de_gap"] == pytest.approx((r["de_cost"] - r["lower"]) / r["de_cost"])
+            assert r["de_cost"] >= r["lower"] * (1 - 1e-9), label
+    data = sec["fleet"].data
+    assert data["lower_bound"] <= data["total_cost"] * (1 + 1e-12)
+    for f in sec["fleet"].figures:
+        assert (report.path.parent / f.path).stat().st_size > 0, f.path
+
+
 def test_every_section_is_built_with_computed_findings(report):
     ids = [s.id for s in report.sections]
-    assert ids == ["scenario", "errata", "reproduction", "maps", "bounds", "extra", "queues"]
+    assert ids == ["scenario", "errata", "reproduction", "maps", "bounds", "certify", "fleet",
+                   "extra", "queues"]
     assert "<section id='extra'>" in report.path.read_text()
     for s in report.sections:
         if s.id == "extra":
@@ -164,7 +189,9 @@ def test_summary_opens_the_page_with_linked_numbered_headlines(report):
     ds = open_sweep(report.path.parent / "sweeps" / "main")
     feas = ds["feasible"].values > 0.5
     assert any(f"at {int(feas.sum())} of {feas.size} points" in h.text for h in report.headlines)
-    assert any(h.evidence == "extra" for h in report.headlines)  # extra sections feed it
+    # the sections added through build_report's hook feed it too (the test's own "extra"
+    # section comes ninth of nine and falls past the eighth headline)
+    assert {"certify", "fleet"} <= {h.evidence for h in report.headlines}
 
 
 def test_errata_table_is_collapsible_and_page_is_offline(report):
@@ -217,3 +244,18 @@ def test_infeasible_cells_are_masked_and_panels_share_one_scale(report):
     own = heatmap(ds, MapSpec("cost", "network.d_max_s", "control.rho", "sensing.bits",
                               shared_scale=False))
     assert "colour scale per panel" in own._suptitle.get_text()
+
+
+def test_a_sections_own_headlines_come_with_their_anchors_and_priority():
+    """data["headlines"] are taken as given (sentence, anchor); other sections give their
+    first sentence, linked to the section; PRIORITY orders them; unavailable ones give none."""
+    from csc_analysis.report.summary import headlines
+
+    secs = [Section("scenario", "Scenario", ("Table II has 3 states. More text.",)),
+            Section("hooked", "Hooked", ("ignored 1.",),
+                    data={"headlines": [("Own headline 7.", "hooked-table")]}),
+            Section("maps", "Maps", ("The maps show 3 cells.",)),
+            Section("gone", "Gone", ("Never 9.",), available=False, missing="no data")]
+    got = [(h.text, h.evidence) for h in headlines(secs)]
+    assert got == [("The maps show 3 cells.", "maps"), ("Table II has 3 states.", "scenario"),
+                   ("Own headline 7.", "hooked-table")]

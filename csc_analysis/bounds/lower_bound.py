@@ -30,8 +30,9 @@ using ``F_e >= E_0 = E[e_0'e_0]`` (every branch of ``Longeq_1``, both variants) 
 ``Tr[K'M'PMK] >= |P^{1/2}MKX|^2/|X|^2`` (M = B printed, B~ derived). Both fractions are
 quadratic-over-linear in (x_1, v_0, eps): jointly convex. So eps is kept as a *variable*
 in [eps_min, 1] -- which is what makes the relaxation valid for every design's own loss
-(the constraint loosens as eps grows when ``rho|X|_P^2 > |A~X|_P^2``, so fixing eps at
-eps_min would not be a relaxation). The relaxation keeps (``kept_constraints``):
+(in these variables the constraint need not be monotone in eps: for a fixed input the last
+term grows with eps while the first two may not, so fixing eps at eps_min would not be a
+relaxation). The relaxation keeps (``kept_constraints``):
 
 * ``P1f`` dynamics with a free input sequence;
 * ``P1c`` at X^_0 in the convex form above;

@@ -23,6 +23,8 @@ from ..jsonutil import to_jsonable
 from ..scenario import Scenario, preset
 from ..sweep import make_grid, run_sweep
 from ..sweep.compute import ChunkTask, compute_chunk
+from .certify import certification_section
+from .fleet import fleet_section
 from .html import Section, render
 from .sections import errata_section, queue_section, reproduction_section, scenario_section
 from .sensitivity import bounds_section, maps_section
@@ -75,6 +77,22 @@ class ReportContext:
 SectionBuilder = Callable[[ReportContext], Section]
 
 
+def certification(ctx: ReportContext) -> Section:
+    """The certified global optimum of P1 at the headline points (:mod:`.certify`)."""
+    with phase("certification (SCIP)", ctx.progress):
+        return certification_section(ctx.scenario, ctx.out, ctx.fast, ctx.progress)
+
+
+def fleet(ctx: ReportContext) -> Section:
+    """The bandwidth allocation of a fleet of Table II loops (:mod:`.fleet`)."""
+    with phase("fleet allocation", ctx.progress):
+        return fleet_section(ctx.scenario, ctx.out, ctx.fast, ctx.progress)
+
+
+#: the sections after the bounds section in the default report
+DEFAULT_EXTRA_SECTIONS: tuple[SectionBuilder, ...] = (certification, fleet)
+
+
 @contextmanager
 def phase(name: str, enabled: bool):
     """A progress bar on stderr named after a one-step phase of the main job (shows the
@@ -101,7 +119,8 @@ def build_report(out: str | Path, *, scenario: Scenario | None = None, fast: boo
                  grids: ReportGrids | None = None, workers: int | None = None,
                  scheduler: str | None = None, progress: bool = False,
                  thresholds: dict[str, float] | None = None,
-                 extra_sections: Sequence[SectionBuilder] = ()) -> ReportResult:
+                 extra_sections: Sequence[SectionBuilder] = DEFAULT_EXTRA_SECTIONS,
+                 ) -> ReportResult:
     """Build the HTML report in ``out`` (see the module docstring).
 
     Parameters
@@ -114,8 +133,10 @@ def build_report(out: str | Path, *, scenario: Scenario | None = None, fast: boo
     progress : progress bars on stderr, one per phase, named after it.
     thresholds : contour levels, keys ``packet_loss`` (default 0.5), ``rate`` (1.0) and
         ``gap`` (0.01).
-    extra_sections : builders of further sections (e.g. certification, fleets), placed
-        after the bounds section; their ``data["headlines"]`` feed the summary.
+    extra_sections : builders of further sections, placed after the bounds section; their
+        ``data["headlines"]`` (or first findings) feed the summary. Default
+        :data:`DEFAULT_EXTRA_SECTIONS`: the certification of P1's global optimum and the
+        fleet allocation.
     """
     from ..validation import check_positive
 

@@ -47,13 +47,15 @@ def fleet_section(sc: Scenario, out: Path, fast: bool, progress: bool) -> Sectio
     for fn, name, cap in (
             (fleet_figures.bandwidth_vs_snr, "fleet_bandwidth_snr.png",
              "Bandwidth per loop against its uplink SNR (log scale), with the least total "
-             "at which each loop can be served and the equal share."),
+             "at which each loop can be served and the equal share; the allocation is the "
+             "upper end of the certified bracket (its cost is a bound on the optimum)."),
             (fleet_figures.price_iterations, "fleet_price.png",
              "The price iterations of the dual decomposition: the price and the distance of "
-             "the dual function from the allocation's cost."),
+             "the dual function (a lower bound) from the allocation's cost (an upper bound)."),
             (fleet_figures.cost_distribution, "fleet_costs.png",
              "Per-loop expected cost of the allocation and of the baselines (unstable loops "
-             "counted in the legend).")):
+             "counted in the legend); each cost is the upper end of its certified bracket, "
+             "the exact cost of a checked gain, so a bound on the loop's least cost.")):
         fn(res, figs_dir / name)
         figs.append(Figure(f"figures/{name}", cap))
     rows = [["allocation (certified)", _g(res.total_cost), "0", "-"]]

@@ -8,7 +8,8 @@ from ..common import add_scenario_arguments, fast_requested, print_json, scenari
 
 NAME = "report"
 HELP = ("build the HTML report: scenario, errata, reproduction and claim verdicts, "
-        "sensitivity maps, bounds against DE, queue-model check (resumable)")
+        "sensitivity maps, bounds against DE, certified global optimum of P1, fleet "
+        "allocation, queue-model check (resumable)")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
