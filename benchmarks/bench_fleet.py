@@ -52,7 +52,7 @@ def main() -> None:
                 out["dask_round_trip_seconds"] = (time.perf_counter() - t) / 20
             t = time.perf_counter()
             size = ex.chunk_size(fleet.n_loops, opt.chunk)
-            parts = ex.map(curves_chunk, [(fleet.take(c), tables, opt.points)
+            parts = ex.map(curves_chunk, [(fleet.take(c), tables, opt.points, fleet.n_loops)
                                           for c in _chunks(fleet.n_loops, size)])
             _concat(parts)
             dt = time.perf_counter() - t

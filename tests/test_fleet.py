@@ -156,6 +156,18 @@ def test_local_dask_cluster_gives_the_in_process_result():
         assert a.allocation.lower == r.allocation.lower
 
 
+def test_curves_do_not_depend_on_the_chunking():
+    from csc_analysis.fleet.solve import curves_chunk
+
+    f = random_fleet(130, 4)             # 130 loops: the grid's share cap binds
+    tab = tables_for(f, 512)
+    whole = curves_chunk(f, tab, 16, f.n_loops)
+    parts = [curves_chunk(f.take(c), tab, 16, f.n_loops) for c in (range(0, 50), range(50, 130))]
+    for name in ("w", "lo", "hi", "w_need"):
+        assert np.array_equal(getattr(whole, name),
+                              np.concatenate([getattr(p, name) for p in parts]))
+
+
 def test_cli_json_keys(capsys):
     assert main(["fleet", "--random", "3", "--seed", "1", "--json", "--no-baselines"]) == 0
     out = json.loads(capsys.readouterr().out)

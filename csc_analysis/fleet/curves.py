@@ -267,7 +267,7 @@ def _bisect_need(fleet, tables, la, w0, which: str, iters: int = 32):
 
 
 def build_curves(fleet: Fleet, tables: list[CostTable], *, points: int = 48,
-                 share_cap: float = 64.0) -> Curves:
+                 share_cap: float = 64.0, n_fleet: int | None = None) -> Curves:
     """Curves of every loop on a geometric grid from its least servable total to W_0."""
     la = LinkArrays.from_fleet(fleet)
     w0 = fleet.total_bandwidth_hz
@@ -278,7 +278,8 @@ def build_curves(fleet: Fleet, tables: list[CostTable], *, points: int = 48,
     # geometric up to ``share_cap`` times the equal share, then W_0 itself: the last step
     # (w_cap, W_0] keeps the lower bound valid (V >= lo(W_0) there) without spending points
     # on shares no allocation gives
-    top = np.maximum(np.minimum(w0, share_cap * w0 / n), start)
+    # (the equal share of the whole fleet: a chunk passes the fleet's size as n_fleet)
+    top = np.maximum(np.minimum(w0, share_cap * w0 / (n_fleet or n)), start)
     g = np.linspace(0.0, 1.0, points - 1)[None, :]
     w = np.concatenate([start[:, None] * (top / start)[:, None] ** g,
                         np.full((n, 1), w0)], axis=1)

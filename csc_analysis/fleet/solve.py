@@ -98,9 +98,10 @@ def _chunks(n: int, size: int) -> list[np.ndarray]:
     return [np.arange(i, min(n, i + size)) for i in range(0, n, size)]
 
 
-def curves_chunk(fleet: Fleet, tables: list[CostTable], points: int) -> Curves:
-    """Curves of one chunk of loops (the unit of work on Dask)."""
-    return build_curves(fleet, tables, points=points)
+def curves_chunk(fleet: Fleet, tables: list[CostTable], points: int, n_fleet: int) -> Curves:
+    """Curves of one chunk of loops of a fleet of ``n_fleet`` loops (the unit of work on
+    Dask; the result does not depend on the chunking)."""
+    return build_curves(fleet, tables, points=points, n_fleet=n_fleet)
 
 
 def refine_chunk(fleet: Fleet, tables: list[CostTable], curves: Curves, w_alloc: np.ndarray,
@@ -184,7 +185,7 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
             curves = p1_curves(fleet, points=min(opt.points, 8))
         else:
             tables = tables_for(fleet, opt.loss_points)
-            parts = ex.map(curves_chunk, [(fleet.take(c), tables, opt.points)
+            parts = ex.map(curves_chunk, [(fleet.take(c), tables, opt.points, fleet.n_loops)
                                           for c in _chunks(fleet.n_loops, chunk)])
             curves = _concat(parts)
         w_need = curves.w_need
