@@ -117,12 +117,6 @@ def _brute_grid(curves: Curves, w0: float):
     return best
 
 
-def _true_min_step(curves: Curves, w0: float):
-    """min sum V over continuous W for the step function V = hi(w_k) on (w_{k-1}, w_k]:
-    the value is attained at grid points (a right-continuous step is least at its right end)."""
-    return _brute_grid(curves, w0)
-
-
 def test_nonconvex_curves_knapsack_is_exact_on_the_grid():
     rng = np.random.default_rng(3)
     n, g = 3, 7
