@@ -91,20 +91,63 @@ REPORT_MAIN_AXES = {"control.rho": np.round(1.0 - np.logspace(-2, -4, 20), 8).to
                     "sensing.bits": [4, 5, 6, 7, 8]}
 
 
-def bench_perpoint(chunks: list[int]) -> None:
+def _timed(owner, name: str, acc: dict, label: str):
+    """Wrap ``owner.name`` so that its wall time adds up in ``acc[label]`` (benchmark only)."""
+    fn = getattr(owner, name)
+
+    def wrapper(*a, **k):
+        t0 = time.perf_counter()
+        try:
+            return fn(*a, **k)
+        finally:
+            acc[label] = acc.get(label, 0.0) + time.perf_counter() - t0
+
+    setattr(owner, name, wrapper)
+    return fn
+
+
+def bench_perpoint(chunks: list[int] | None) -> None:
+    """Chunks of the default report grid (all of them when ``chunks`` is None), with the
+    time of each chunk split into DE, the least-loss split, the relaxation re-solve and the
+    rest (evaluation, brackets, Theorem 4 scan, Monte Carlo off, storage not included)."""
+    from csc_analysis.bounds import lower_bound as lb_mod
     from csc_analysis.scenario import table2
+    from csc_analysis.sweep import compute
 
     grid = make_grid(REPORT_MAIN_AXES, table2(), {"name": "report-main", "chunk_size": 32})
     all_chunks = grid.chunks()
+    chunks = list(range(len(all_chunks))) if chunks is None else chunks
     print(f"default report grid: {grid.n_points} points, {len(all_chunks)} chunks of <= 32; "
           f"load average {_load()}")
+    acc: dict[str, float] = {}
+    _timed(compute, "_de", acc, "DE")
+    from csc_analysis.bounds import bandwidth
+
+    split_name = ("least_loss_split" if hasattr(bandwidth, "least_loss_split")
+                  else "optimal_split")
+    _timed(bandwidth, split_name, acc, "split")
+    _timed(lb_mod.RelaxationProgram, "solve", acc, "relaxation")
+    total, n_total, sums = 0.0, 0, {}
     for i in chunks:
         pts = all_chunks[i]
+        acc.clear()
         t0 = time.perf_counter()
         compute_chunk(ChunkTask(grid, i, pts))
         dt = time.perf_counter() - t0
-        print(f"  chunk {i:>3} ({pts.size} points): {dt:7.2f} s = {1e3 * dt / pts.size:8.1f} "
-              f"ms/point; load average {_load()}")
+        total, n_total = total + dt, n_total + pts.size
+        parts = {k: acc.get(k, 0.0) for k in ("DE", "split", "relaxation")}
+        parts["rest"] = dt - sum(parts.values())
+        for k, v in parts.items():
+            sums[k] = sums.get(k, 0.0) + v
+        if len(chunks) <= 10:
+            print(f"  chunk {i:>3} ({pts.size} points): {dt:7.2f} s = "
+                  f"{1e3 * dt / pts.size:8.1f} ms/point ("
+                  + ", ".join(f"{k} {1e3 * v / pts.size:.1f}" for k, v in parts.items())
+                  + f"); load average {_load()}")
+    print(f"  all {len(chunks)} chunks, {n_total} points: {total:.1f} s = "
+          f"{1e3 * total / n_total:.1f} ms/point ("
+          + ", ".join(f"{k} {1e3 * v / n_total:.2f}" for k, v in sums.items())
+          + f" ms/point); load average {_load()}")
 
 
 def _grid_100k(chunk: int):
@@ -171,7 +214,8 @@ def main() -> None:
     p.add_argument("--runs", default="in-process,1,2",
                    help="which of in-process, 1 (worker), 2 (workers) to time")
     p.add_argument("--chunks", default="0,1,20,40,62",
-                   help="perpoint: which chunks of the default report grid to time")
+                   help="perpoint: which chunks of the default report grid to time "
+                   "('all': every chunk, in order, in one process)")
     p.add_argument("--scheduler", default=None,
                    help="scale100k: also run on this scheduler address")
     p.add_argument("--scheduler-workers", type=int, default=2,
@@ -187,7 +231,8 @@ def main() -> None:
         if args.what in ("report", "all"):
             bench_report(out)
         if args.what == "perpoint":
-            bench_perpoint([int(c) for c in args.chunks.split(",")])
+            bench_perpoint(None if args.chunks == "all"
+                           else [int(c) for c in args.chunks.split(",")])
         if args.what == "scale100k":
             bench_scale100k(out, args.chunk_size if args.chunk_size != 100 else 500,
                             [r for r in args.runs.split(",") if r.isdigit()], args.scheduler,

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import scipy.optimize
 
-from csc_analysis.bounds.bandwidth import optimal_split
+from csc_analysis.bounds.bandwidth import least_loss_split, optimal_split
 from csc_analysis.model.design import P1Problem
 from csc_analysis.model.links import service_rate
 from csc_analysis.model.queues import arrival_rate_limit, mean_delivered_delay, packet_loss
@@ -82,4 +82,28 @@ def test_no_feasible_split_is_reported(table2):
     # ~880 bit/s the uplink reaches even with the whole budget
     sc = table2.with_overrides({"sensing.bits": 200})
     res = optimal_split(P1Problem.from_scenario(sc))
+    assert res.status == "infeasible" and np.isnan(res.packet_loss)
+
+
+@pytest.mark.parametrize(("variant", "d_max", "bits"),
+                         [("derived", 0.06, 4), ("derived", 0.1, 8), ("printed", 0.1, 4)])
+def test_least_loss_split_matches_direct_search_and_frontier(table2, variant, d_max, bits):
+    # the solver-free least loss (used by the sweep's lower bound) against the independent
+    # reference search of this file and the Pareto-frontier optimum (cone programs)
+    sc = table2.with_overrides({"network.d_max_s": d_max, "sensing.bits": bits})
+    prob = P1Problem.from_scenario(sc, variant=variant)
+    res = least_loss_split(prob)
+    _, e_ref = _reference(sc, variant)
+    frontier = optimal_split(prob, chernoff_points=0, confirm=False)
+    assert res.status == "optimal"
+    assert res.packet_loss == pytest.approx(e_ref, rel=1e-7)
+    assert abs(res.packet_loss - frontier.packet_loss) <= 1e-6 * frontier.packet_loss
+    assert res.w_u + res.w_d == pytest.approx(sc.network.total_bandwidth_hz, rel=1e-12)
+    lo, hi = frontier.feasible_interval
+    assert lo <= res.w_u <= hi
+    assert res.feasible_interval == pytest.approx(frontier.feasible_interval, rel=1e-12)
+
+
+def test_least_loss_split_reports_no_feasible_split(table2):
+    res = least_loss_split(P1Problem.from_scenario(table2.with_overrides({"sensing.bits": 200})))
     assert res.status == "infeasible" and np.isnan(res.packet_loss)

@@ -120,20 +120,29 @@ def _feasible_interval(prob: P1Problem, grid: int):
     idx = np.flatnonzero(ok)
     contiguous = bool(idx[-1] - idx[0] + 1 == idx.size)
 
-    def edge(i_in, i_out):
-        if i_out < 0 or i_out >= w.size:
-            return w[i_in]
-        f = lambda x: 1.0 if _line_eval(prob, x)[1][0] else -1.0  # noqa: E731
-        a, b = w[i_in], w[i_out]
-        for _ in range(60):  # bisection on the feasibility indicator
-            mid = 0.5 * (a + b)
-            if f(mid) > 0:
-                a = mid
-            else:
-                b = mid
-        return a
-
-    return edge(idx[0], idx[0] - 1), edge(idx[-1], idx[-1] + 1), contiguous, w, eps, ok
+    # Each edge is refined between its last feasible and first infeasible grid point by a
+    # 32-way search on the feasibility indicator (12 rounds = 2^-60 of a grid cell, as 60
+    # bisection steps; both edges share one batched model call per round).
+    ends = [(w[i_in], w[i_out]) if 0 <= i_out < w.size else None
+            for i_in, i_out in ((idx[0], idx[0] - 1), (idx[-1], idx[-1] + 1))]
+    frac = np.linspace(0.0, 1.0, 33)
+    for _ in range(12):
+        live = [e for e in ends if e is not None]
+        if not live:
+            break
+        xs = np.concatenate([a + (b - a) * frac for a, b in live])
+        feas = _line_eval(prob, xs)[1].reshape(len(live), frac.size)
+        feas[:, 0], feas[:, -1] = True, False  # the known ends of each bracket
+        it = iter(zip(live, xs.reshape(len(live), frac.size), feas, strict=True))
+        for k, e in enumerate(ends):
+            if e is None:
+                continue
+            _, x, f = next(it)
+            j = int(np.argmax(~f))  # first infeasible point from the feasible end
+            ends[k] = (x[j - 1], x[j])
+    lo = w[idx[0]] if ends[0] is None else ends[0][0]
+    hi = w[idx[-1]] if ends[1] is None else ends[1][0]
+    return float(lo), float(hi), contiguous, w, eps, ok
 
 
 def _one_d_search(prob: P1Problem, lo, hi, grid: int):
@@ -152,6 +161,54 @@ def _one_d_search(prob: P1Problem, lo, hi, grid: int):
     if res.fun <= eps[i]:
         return float(res.x), float(res.fun)
     return float(w[i]), float(eps[i])
+
+
+def _searched_split(prob: P1Problem, w_lo: float, w_hi: float, contiguous: bool, grid: int,
+                    method: str) -> SplitResult:
+    """The least-loss split by the direct 1-D search over W_u on the budget line."""
+    d = float(prob.d_max_s[0])
+    w0 = float(prob.total_bandwidth_hz[0])
+    nan = float("nan")
+    wu, eps = _one_d_search(prob, w_lo, w_hi, grid)
+    _, _, _, ev = _line_eval(prob, wu)
+    mu_u, mu_d = float(ev.mu_u[0, 0]), float(ev.mu_d[0, 0])
+    m = min(mu_u, mu_d)
+    return SplitResult(wu, w0 - wu, eps, mu_u, mu_d, 1 / mu_u + 1 / mu_d, d, (w_lo, w_hi),
+                       contiguous, nan, (nan, nan), None, OneDSearch(wu, eps, grid, True),
+                       "optimal", method, f"min(mu) at the optimum {m:.6g}")
+
+
+def _infeasible_split(d: float) -> SplitResult:
+    nan = float("nan")
+    return SplitResult(nan, nan, nan, nan, nan, nan, d, (nan, nan), False, nan, (nan, nan),
+                       None, None, "infeasible", "dense grid on the budget line",
+                       "no split on the budget line satisfies P1b and Theorem 1's domain "
+                       "(the budget is active at any optimum, so P1 has no feasible split)")
+
+
+def least_loss_split(problem: P1Problem, *, instance: int = 0,
+                     grid: int = 2001) -> SplitResult:
+    """The split of least packet loss by the solver-free 1-D search alone.
+
+    The budget is active at an optimum (module docstring, item 1), so the least loss is a
+    1-D minimum over W_u in the feasible interval of the budget line; this is the search
+    that :func:`optimal_split` runs as its ``confirmation`` (and alone for the ``exact``
+    variant), whose agreement with the Pareto-frontier optimum is checked to 1e-6 relative
+    there. Every value it returns is the loss of a split verified feasible by
+    :func:`~csc_analysis.model.design.evaluate_designs` (P1b, P1d, P1e, Theorem 1's
+    domain), so it is at least the true least loss; callers that need only the least loss
+    (the relaxation of :mod:`csc_analysis.bounds.lower_bound`, which lowers it by its
+    ``EPS_MARGIN`` for the search's tolerance) use this instead of the cone programs. No
+    max-min bracket or Chernoff bound is computed (``maximin_rate`` is NaN).
+    """
+    grid = check_positive_int("grid", grid)
+    prob = problem.instance(instance) if problem.n_instances > 1 else problem
+    found = _feasible_interval(prob, grid)
+    if found is None:
+        return _infeasible_split(float(prob.d_max_s[0]))
+    w_lo, w_hi, contiguous = found[:3]
+    return _searched_split(prob, w_lo, w_hi, contiguous, grid,
+                           "1-D search on the budget line (least loss only)")
 
 
 class _Programs:
@@ -217,25 +274,14 @@ def optimal_split(problem: P1Problem, gain=None, *, instance: int = 0, grid: int
     grid = check_positive_int("grid", grid)
     prob = problem.instance(instance) if problem.n_instances > 1 else problem
     d = float(prob.d_max_s[0])
-    w0 = float(prob.total_bandwidth_hz[0])
     found = _feasible_interval(prob, grid)
     nan = float("nan")
     if found is None:
-        return SplitResult(nan, nan, nan, nan, nan, nan, d, (nan, nan), False, nan, (nan, nan),
-                           None, None, "infeasible", "dense grid on the budget line",
-                           "no split on the budget line satisfies P1b and Theorem 1's domain "
-                           "(the budget is active at any optimum, so P1 has no feasible split)")
+        return _infeasible_split(d)
     w_lo, w_hi, contiguous, _, _, _ = found
     if prob.variant == "exact":
-        wu, eps = _one_d_search(prob, w_lo, w_hi, grid)
-        _, _, _, ev = _line_eval(prob, wu)
-        mu_u, mu_d = float(ev.mu_u[0, 0]), float(ev.mu_d[0, 0])
-        m = min(mu_u, mu_d)
-        return SplitResult(wu, w0 - wu, eps, mu_u, mu_d, 1 / mu_u + 1 / mu_d, d, (w_lo, w_hi),
-                           contiguous, nan, (nan, nan), None,
-                           OneDSearch(wu, eps, grid, True), "optimal",
-                           "1-D search on the budget line (exact capacity is not DCP)",
-                           f"min(mu) at the optimum {m:.6g}")
+        return _searched_split(prob, w_lo, w_hi, contiguous, grid,
+                               "1-D search on the budget line (exact capacity is not DCP)")
     progs = _Programs(prob, w_lo, w_hi, options)
     _, _, _, ev_lo = _line_eval(prob, [w_lo, w_hi])
     t_hi, t_lo = float(ev_lo.mu_d[0, 0]), float(ev_lo.mu_d[0, 1])  # mu_d at w_lo, w_hi

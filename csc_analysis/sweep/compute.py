@@ -187,10 +187,11 @@ def _split_key(sc) -> str:
 
 
 def _lower_bound(problem, scenarios):
-    """The relaxation's bound per point (compiled once per plant; the least-loss split is
-    computed once per distinct scenario up to rho, without the optional Chernoff bound
-    and 1-D confirmation, which the bound does not use)."""
-    from ..bounds.bandwidth import optimal_split
+    """The relaxation's bound per point (compiled once per plant; the least loss is
+    computed once per distinct scenario up to rho by the solver-free 1-D search of
+    :func:`~csc_analysis.bounds.bandwidth.least_loss_split`: the bound uses the least loss
+    only, not the split's cone-program brackets)."""
+    from ..bounds.bandwidth import least_loss_split
     from ..bounds.lower_bound import p1_lower_bound, relaxation_program
 
     out = np.empty(problem.n_instances)
@@ -201,7 +202,7 @@ def _lower_bound(problem, scenarios):
         if key not in _SPLITS:
             if len(_SPLITS) > 4096:
                 _SPLITS.clear()
-            _SPLITS[key] = optimal_split(prob, chernoff_points=0, confirm=False)
+            _SPLITS[key] = least_loss_split(prob)
         program = program or relaxation_program(prob)
         out[i] = float(p1_lower_bound(prob, split=_SPLITS[key], program=program).value)
     return out
