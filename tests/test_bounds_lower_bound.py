@@ -76,3 +76,30 @@ def test_gap():
     assert np.isnan(optimality_gap(200.0, float("inf")))
     with pytest.raises(InvalidArgumentError, match="cost must be a positive"):
         optimality_gap(0.0, 1.0)
+
+
+@pytest.mark.parametrize("variant", ["derived", "printed"])
+def test_direct_clarabel_path_equals_cvxpys_own_solve(table2, variant):
+    # the compiled relaxation calls Clarabel on its affine parameter-to-data map; the same
+    # instances solved by cvxpy's own problem.solve (full parameter application) must give
+    # the same status and optimum, feasible and infeasible alike
+    from csc_analysis.bounds._solver import solve
+    from csc_analysis.bounds.lower_bound import relaxation_program
+
+    prob = P1Problem.from_scenario(table2, variant=variant)
+    program = relaxation_program(prob)
+    rng = np.random.default_rng(3)
+    for rho in (0.9, 0.999, 0.9995, 0.9999, 1.2):  # 0.9: below the floor, infeasible
+        xn = rng.normal(size=prob.n_states)
+        xn /= np.linalg.norm(xn)
+        eps, e0 = float(rng.uniform(0.0, 0.7)), float(rng.uniform(0.0, 1e-3))
+        status, value, _ = program.solve(xn, rho, eps, e0)
+        direct_x = None if status != "optimal" else np.array(program.x.value)
+        assert program._direct is not None  # the direct path was built and checked
+        ref = solve(program.problem)  # the same Parameters, through cvxpy
+        assert status == ref.status
+        if status == "optimal":
+            assert value == pytest.approx(ref.value, rel=1e-7)
+            assert np.allclose(direct_x, program.x.value, rtol=1e-4, atol=1e-6)
+    assert {program.solve(xn, r, 0.3, 0.0)[0] for r in (0.9, 1.2)} == {"infeasible",
+                                                                       "optimal"}

@@ -14,6 +14,7 @@ of each attempt. Never a silent pass.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -73,8 +74,15 @@ class SolveOutcome:
         return "; ".join(self.log)
 
 
-def solve(problem: cp.Problem, options: SolverOptions = DEFAULT_SOLVER) -> SolveOutcome:
-    """Solve ``problem`` trying each attempt of ``options`` until one gives a clean status."""
+def solve(problem: cp.Problem, options: SolverOptions = DEFAULT_SOLVER,
+          direct: Callable[[str, dict[str, Any]], bool] | None = None) -> SolveOutcome:
+    """Solve ``problem`` trying each attempt of ``options`` until one gives a clean status.
+
+    ``direct(solver, settings)``, when given, may run an attempt itself (returning True
+    once it has left ``problem``'s status, value and variables set exactly as
+    ``problem.solve`` would, raising :class:`cvxpy.error.SolverError` where it would);
+    returning False runs ``problem.solve``. The statuses are judged the same either way.
+    """
     log: list[str] = []
     for solver, settings in options.attempts:
         try:
@@ -82,7 +90,8 @@ def solve(problem: cp.Problem, options: SolverOptions = DEFAULT_SOLVER) -> Solve
                 # cvxpy warns "Solution may be inaccurate"; the status below says so.
                 warnings.simplefilter("ignore", UserWarning)
                 warnings.simplefilter("ignore", RuntimeWarning)  # cvxpy evaluating log(<0)
-                problem.solve(solver=solver, **settings)
+                if direct is None or not direct(solver, settings):
+                    problem.solve(solver=solver, **settings)
         except cp.error.SolverError as exc:
             log.append(f"{solver}{' (tight)' if settings else ''}: SolverError: "
                        f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")

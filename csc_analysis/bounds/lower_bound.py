@@ -53,6 +53,7 @@ from dataclasses import dataclass
 
 import cvxpy as cp
 import numpy as np
+from cvxpy.reductions.solvers.solver_inverse_data import SolverInverseData
 
 from ..errors import InvalidArgumentError
 from ..model.convergence import gain_independent_rate_floor
@@ -185,6 +186,9 @@ class RelaxationProgram:
         self.problem = cp.Problem(cp.Minimize(cost), cons)
         if not self.problem.is_dcp(dpp=True):  # pragma: no cover - a programming error
             raise RuntimeError("the P1 relaxation is not DPP")
+        self._params = (self.xn, self.eps_min, self.c_r, self.va, self.rhs, self.e0s)
+        self._direct: _DirectClarabel | None = None
+        self._direct_tried = False
 
     def solve(self, xn, rho: float, eps_min: float, e0_scaled: float,
               options: SolverOptions = DEFAULT_SOLVER) -> tuple[str, float, str]:
@@ -197,9 +201,122 @@ class RelaxationProgram:
         self.va.value = float(ax @ self._p @ ax)
         self.rhs.value = float(rho) * float(xn @ self._p @ xn)
         self.e0s.value = float(e0_scaled)
-        out = solve(self.problem, options)
+        if not self._direct_tried:
+            self._direct_tried = True
+            self._direct = _DirectClarabel.build(self.problem, self._params)
+        direct = self._direct
+        pvec = np.concatenate([np.ravel(p.value) for p in self._params])
+        run = None if direct is None else (lambda solver, settings:
+                                           direct.run(pvec, solver, settings))
+        out = solve(self.problem, options, run)
         return out.status, float(out.value) if out.status == "optimal" else float("nan"), \
             out.reason
+
+
+class _DirectClarabel:
+    """Clarabel called on the canonical data of a DPP problem without cvxpy's per-solve
+    parameter application.
+
+    For a DPP problem the data cvxpy hands to Clarabel (``P``, ``q``, ``A``, ``b`` and the
+    objective offset) is an affine function of the parameter values (cvxpy's parametric
+    cone program). :meth:`build` samples it at zero and at each unit parameter entry once
+    (``problem.get_problem_data``), stores the affine map on the union sparsity pattern,
+    and checks it against cvxpy's own data at a random parameter point (to 1e-12
+    relative; otherwise the direct path is not used). :meth:`run` evaluates the map, solves
+    with cvxpy's own Clarabel interface (same settings, cones, status map) and unpacks
+    through cvxpy's inverse data, so the problem's status, value and variables are set as
+    ``problem.solve`` sets them. Attempts with another solver return False (run by cvxpy).
+    """
+
+    def __init__(self, problem, chain, inverse, data, pattern, values, offset) -> None:
+        self.problem, self.chain, self.inverse, self.data = problem, chain, inverse, data
+        self.pattern, self.values, self.offset = pattern, values, offset
+
+    @staticmethod
+    def _sample(problem, params, vec):
+        k = 0
+        for p in params:
+            size = int(np.prod(p.shape)) if p.shape else 1
+            p.value = vec[k:k + size].reshape(p.shape) if p.shape else float(vec[k])
+            k += size
+        data, chain, inverse = problem.get_problem_data(cp.CLARABEL)
+        arrays = {key: (data[key].toarray() if hasattr(data[key], "toarray")
+                        else np.asarray(data[key], float))
+                  for key in ("P", "c", "A", "b")}
+        return arrays, float(inverse[-1]["offset"]), data, chain, inverse
+
+    @classmethod
+    def build(cls, problem, params) -> _DirectClarabel | None:
+        import scipy.sparse as sp
+
+        saved = [p.value for p in params]
+        try:
+            n = sum(int(np.prod(p.shape)) if p.shape else 1 for p in params)
+            base, off0, data, chain, inverse = cls._sample(problem, params, np.zeros(n))
+            if "P" not in data or chain.solver.name() != cp.CLARABEL:
+                return None
+            cols = [base]
+            offs = [off0]
+            for j in range(n):
+                arr, off = cls._sample(problem, params, np.eye(n)[j])[:2]
+                cols.append({k: arr[k] - base[k] for k in base})
+                offs.append(off - off0)
+            pattern, values = {}, {}
+            for key in ("P", "A"):
+                mask = np.zeros(base[key].shape, bool)
+                for c in cols:
+                    mask |= c[key] != 0
+                m = sp.csc_array(mask.astype(float))
+                rows = m.indices
+                colidx = np.repeat(np.arange(mask.shape[1]), np.diff(m.indptr))
+                pattern[key] = (m.indices, m.indptr, mask.shape)
+                values[key] = np.stack([c[key][rows, colidx] for c in cols], axis=1)
+            for key in ("c", "b"):
+                values[key] = np.stack([np.ravel(c[key]) for c in cols], axis=1)
+            self = cls(problem, chain, inverse, data, pattern, values, np.array(offs))
+            # check the affine map against cvxpy's own data at a random parameter point
+            rng = np.random.default_rng(0)
+            vec = np.abs(rng.normal(size=n)) + 0.1
+            ref, ref_off = cls._sample(problem, params, vec)[:2]
+            mine, mine_off = self._data(vec)
+            for key, ref_arr in ref.items():
+                got = mine[key].toarray() if hasattr(mine[key], "toarray") else mine[key]
+                scale = max(1.0, float(np.max(np.abs(ref_arr), initial=0.0)))
+                if not np.max(np.abs(got - ref_arr), initial=0.0) <= 1e-12 * scale:
+                    return None
+            if not abs(mine_off - ref_off) <= 1e-12 * max(1.0, abs(ref_off)):
+                return None
+            return self
+        finally:
+            for p, v in zip(params, saved, strict=True):
+                p.value = v
+
+    def _data(self, vec):
+        import scipy.sparse as sp
+
+        w = np.concatenate([[1.0], vec])
+        data = dict(self.data)
+        for key in ("P", "A"):
+            indices, indptr, shape = self.pattern[key]
+            data[key] = sp.csc_array((self.values[key] @ w, indices, indptr), shape=shape)
+        data["c"] = self.values["c"] @ w
+        data["b"] = self.values["b"] @ w
+        return data, float(self.offset @ w)
+
+    def run(self, vec, solver: str, settings: dict) -> bool:
+        if solver != cp.CLARABEL:
+            return False
+        data, offset = self._data(np.asarray(vec, float))
+        last = self.inverse[-1]
+        if isinstance(last, SolverInverseData):
+            last = SolverInverseData({**last.inverse_data, "offset": offset},
+                                     last.solver_instance, dict(settings))
+        else:
+            last = {**last, "offset": offset}
+        inverse = [*self.inverse[:-1], last]
+        solution = self.chain.solver.solve_via_data(data, False, False, dict(settings))
+        self.problem.unpack_results(solution, self.chain, inverse)
+        return True
 
 
 _PROGRAMS: dict[tuple, RelaxationProgram] = {}
