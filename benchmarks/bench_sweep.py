@@ -127,7 +127,12 @@ def bench_perpoint(chunks: list[int] | None) -> None:
                   else "optimal_split")
     _timed(bandwidth, split_name, acc, "split")
     _timed(lb_mod.RelaxationProgram, "solve", acc, "relaxation")
-    total, n_total, sums = 0.0, 0, {}
+    _timed(compute, "_lower_bound", acc, "lower bound")
+    _timed(compute, "_certified", acc, "brackets")
+    _timed(compute, "_theorem4", acc, "Theorem 4")
+    _timed(compute.P1Problem, "from_scenarios", acc, "problem")
+    _timed(compute, "evaluate_designs", acc, "evaluation")
+    total, n_total, sums, warm, n_warm = 0.0, 0, {}, {}, 0
     for i in chunks:
         pts = all_chunks[i]
         acc.clear()
@@ -135,11 +140,21 @@ def bench_perpoint(chunks: list[int] | None) -> None:
         compute_chunk(ChunkTask(grid, i, pts))
         dt = time.perf_counter() - t0
         total, n_total = total + dt, n_total + pts.size
-        parts = {k: acc.get(k, 0.0) for k in ("DE", "split", "relaxation")}
+        parts = {k: acc.get(k, 0.0) for k in ("DE", "split", "relaxation", "lower bound",
+                                              "brackets", "Theorem 4", "problem",
+                                              "evaluation")}
+        # "lower bound other": the bound's own work beside the split and the re-solve
+        # (gain-independent floor, instance extraction); "rest": scenarios, mean-square
+        # rate, the Dataset
+        parts["lower bound other"] = (parts.pop("lower bound") - parts["split"]
+                                      - parts["relaxation"])
         parts["rest"] = dt - sum(parts.values())
         for k, v in parts.items():
             sums[k] = sums.get(k, 0.0) + v
-        if len(chunks) <= 10:
+            if i != chunks[0]:
+                warm[k] = warm.get(k, 0.0) + v
+        n_warm += pts.size if i != chunks[0] else 0
+        if len(chunks) <= 10 or i == chunks[0]:
             print(f"  chunk {i:>3} ({pts.size} points): {dt:7.2f} s = "
                   f"{1e3 * dt / pts.size:8.1f} ms/point ("
                   + ", ".join(f"{k} {1e3 * v / pts.size:.1f}" for k, v in parts.items())
@@ -148,6 +163,10 @@ def bench_perpoint(chunks: list[int] | None) -> None:
           f"{1e3 * total / n_total:.1f} ms/point ("
           + ", ".join(f"{k} {1e3 * v / n_total:.2f}" for k, v in sums.items())
           + f" ms/point); load average {_load()}")
+    if n_warm:
+        print(f"  without the first chunk, {n_warm} points: "
+              f"{1e3 * sum(warm.values()) / n_warm:.1f} ms/point ("
+              + ", ".join(f"{k} {1e3 * v / n_warm:.2f}" for k, v in warm.items()) + ")")
 
 
 def _grid_100k(chunk: int):
