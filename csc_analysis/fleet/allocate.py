@@ -14,7 +14,10 @@ gives ``V(W) >= lo(w_k)`` for ``w_{k-1} < W <= w_k`` (``w_{-1} = 0``), a step fu
 
 each loop's minimisation independent (its best response). g is concave and piecewise
 linear; it is maximised by bisection on lambda on the sign of its supergradient
-``sum_i w_{i,k_i-1} - W_0`` (the price update is that one reduction).
+``sum_i w_{i,k_i-1} - W_0``. The price update is a reduction: each chunk of loops adds up
+its loops' terms where its curves live (:mod:`.reduce`), the caller adds the chunks'
+partials (exactly, so the result does not depend on the chunking) and subtracts
+``lambda W_0``.
 
 **Upper bound (an allocation's cost).** Each loop's best response on the upper curve at
 price lambda; the least price at which the responses fit in W_0 and the largest at which
@@ -39,6 +42,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .curves import Curves
+from .reduce import (
+    ChunkedCurves,
+    chunk_dual,
+    chunk_responses,
+    chunk_segment,
+    chunk_slope,
+    chunk_use,
+    prev_grid,
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -60,23 +72,24 @@ class Allocation:
 
 
 def _prev(w):
-    return np.concatenate([np.zeros((w.shape[0], 1)), w[:, :-1]], axis=1)
+    return prev_grid(w)
 
 
-def dual_value(curves: Curves, w0: float, lam: float):
-    """``g(lambda)``, the supergradient and each loop's best response (bandwidth used)."""
-    wp = _prev(curves.w)
-    val = curves.lo + lam * wp
-    k = np.argmin(val, axis=1)
-    rows = np.arange(curves.w.shape[0])
-    used = wp[rows, k]
-    return float(np.sum(val[rows, k]) - lam * w0), float(np.sum(used) - w0), used
+def _chunked(curves: Curves | ChunkedCurves) -> ChunkedCurves:
+    return curves if isinstance(curves, ChunkedCurves) else ChunkedCurves.local(curves)
 
 
-def _price_scale(curves: Curves) -> float:
-    """A typical |dV/dW| [cost/Hz]: where the bracketing of the price starts."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        s = np.abs(np.diff(curves.hi, axis=1) / np.diff(curves.w, axis=1))
+def dual_value(curves: Curves | ChunkedCurves, w0: float, lam: float) -> tuple[float, float]:
+    """``(g(lambda), supergradient [Hz])``: one price iteration, the reduction over chunks
+    of :func:`~.reduce.chunk_dual` (exact partial sums, :mod:`.reduce`)."""
+    val, used = _chunked(curves).total(chunk_dual, lam)
+    return val - lam * w0, used - w0
+
+
+def _price_scale(cc: ChunkedCurves) -> float:
+    """A typical |dV/dW| [cost/Hz] (median over loops of each loop's median slope): where
+    the bracketing of the price starts."""
+    s = cc.vector(chunk_slope)
     s = s[np.isfinite(s) & (s > 0)]
     return float(np.median(s)) if s.size else 1.0
 
@@ -94,13 +107,16 @@ def _bracket(excess, start: float):
     return (cand if cand > 1e-300 else 0.0), hi
 
 
-def maximise_dual(curves: Curves, w0: float, iters: int = 200):
-    """Bisection on the price (geometric, then arithmetic); returns (best lambda, g, history)."""
+def maximise_dual(curves: Curves | ChunkedCurves, w0: float, iters: int = 200):
+    """Bisection on the price (geometric, then arithmetic); returns (best lambda, g, history).
+    Each step is one reduction over the chunks (:func:`dual_value`); the curves stay where
+    they are."""
+    cc = _chunked(curves)
     hist = []
     best = [0.0, -np.inf]
 
     def excess(lam):
-        g, s, _ = dual_value(curves, w0, lam)
+        g, s = dual_value(cc, w0, lam)
         hist.append((lam, g, s))
         if g > best[1]:
             best[:] = [lam, g]
@@ -108,7 +124,7 @@ def maximise_dual(curves: Curves, w0: float, iters: int = 200):
 
     if excess(0.0) <= 0:
         return 0.0, best[1], np.array(hist)
-    lo, hi = _bracket(excess, _price_scale(curves))
+    lo, hi = _bracket(excess, _price_scale(cc))
     for _ in range(iters):
         mid = 0.5 * (lo + hi) if lo > 0 and hi / lo < 1.01 else np.sqrt(max(lo, 1e-300) * hi)
         if excess(mid) > 0:
@@ -120,21 +136,16 @@ def maximise_dual(curves: Curves, w0: float, iters: int = 200):
     return best[0], best[1], np.array(hist)
 
 
-def _responses(curves: Curves, lam: float):
-    val = curves.hi + lam * curves.w
-    k = np.argmin(val, axis=1)
-    rows = np.arange(curves.w.shape[0])
-    return curves.w[rows, k], curves.hi[rows, k]
-
-
-def primal(curves: Curves, w0: float, evaluate: Callable | None = None):
-    """The upper-bound allocation of the module docstring: ``(w, cost)``."""
-    use = lambda lam: float(np.sum(_responses(curves, lam)[0]))  # noqa: E731
+def primal(curves: Curves | ChunkedCurves, w0: float, evaluate: Callable | None = None):
+    """The upper-bound allocation of the module docstring: ``(w, cost)``. The price search
+    is a reduction (:func:`~.reduce.chunk_use`); only per-loop responses are gathered."""
+    cc = _chunked(curves)
+    use = lambda lam: cc.total(chunk_use, lam)[0]  # noqa: E731
     if use(0.0) <= w0:
-        w_a, c_a = _responses(curves, 0.0)
+        w_a, c_a = cc.vector(chunk_responses, 0.0)
         lam_a = lam_b = 0.0
     else:
-        lo, hi = _bracket(lambda lam: use(lam) - w0, _price_scale(curves))
+        lo, hi = _bracket(lambda lam: use(lam) - w0, _price_scale(cc))
         for _ in range(200):
             mid = 0.5 * (lo + hi) if lo > 0 and hi / lo < 1.01 else np.sqrt(max(lo, 1e-300) * hi)
             if use(mid) > w0:
@@ -144,11 +155,11 @@ def primal(curves: Curves, w0: float, evaluate: Callable | None = None):
             if hi - lo <= 1e-14 * hi:
                 break
         lam_a, lam_b = hi, lo
-        w_a, c_a = _responses(curves, lam_a)
+        w_a, c_a = cc.vector(chunk_responses, lam_a)
     grid = (w_a.copy(), c_a.copy())
     if evaluate is None:
         return grid
-    w_b, _ = _responses(curves, lam_b)
+    w_b, _ = cc.vector(chunk_responses, lam_b)
     d_a, d_b = float(np.sum(w_a)), float(np.sum(w_b))
     t = 0.0 if d_b <= d_a else min(1.0, (w0 - d_a) / (d_b - d_a))
     w_new = w_a + t * (w_b - w_a)
@@ -204,26 +215,29 @@ def knapsack(curves: Curves, w0: float, units: int = 2000, max_cells: int = 5e7)
     return w, cost, upper, lower
 
 
-def allocate(curves: Curves, w0: float, *, evaluate: Callable | None = None,
+def allocate(curves: Curves | ChunkedCurves, w0: float, *, evaluate: Callable | None = None,
              gap_tol: float = 1e-3, convex: np.ndarray | None = None,
              knapsack_units: int = 2000, fallback: bool = True) -> Allocation:
     """Dual decomposition with the certified bracket; the knapsack where convexity fails
-    (``fallback``: only when some curve is not convex and the gap exceeds ``gap_tol``)."""
-    lam, g, hist = maximise_dual(curves, w0)
-    wp = _prev(curves.w)
-    k = np.argmin(curves.lo + lam * wp, axis=1)
-    rows = np.arange(curves.w.shape[0])
-    w, cost = primal(curves, w0, evaluate)
+    (``fallback``: only when some curve is not convex and the gap exceeds ``gap_tol``).
+
+    ``curves`` may be chunks kept on Dask workers (:class:`~.reduce.ChunkedCurves`): the
+    price iterations are reductions, the primal steps gather per-loop vectors only; the
+    knapsack fallback is the one step that gathers the whole (N, G) curves (it is limited
+    to ``N x units <= max_cells`` anyway)."""
+    cc = _chunked(curves)
+    lam, g, hist = maximise_dual(cc, w0)
+    w, cost = primal(cc, w0, evaluate)
     upper = float(np.sum(cost))
     lower = min(g, upper)
     method = "dual"
     # the segment (w_{k-1}, w_k] each loop's dual best response sits on: where the curve
     # should be refined to tighten the lower bound
-    extra: dict = {"dual_segment": (wp[rows, k], curves.w[rows, k])}
+    extra: dict = {"dual_segment": cc.vector(chunk_segment, lam)}
     gap = (upper - lower) / upper if upper > 0 else 0.0
     nonconvex = convex is not None and not bool(np.all(convex))
     if fallback and gap > gap_tol and nonconvex:
-        ks = knapsack(curves, w0, knapsack_units)
+        ks = knapsack(cc.gather(), w0, knapsack_units)
         if ks is None:
             extra["knapsack"] = "skipped: N x units above the memory cap"
         else:

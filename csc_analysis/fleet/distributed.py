@@ -2,9 +2,13 @@
 scheduler given by address -- the same choices (and the same address check and error) as
 ``csc sweep`` (:mod:`csc_analysis.sweep.runner`).
 
-Each loop's curve, refinement and design are independent, so a chunk of loops is one task;
-results come back to the calling process, which runs the price iterations (the reduction
-over loops of the best responses) on the gathered curves.
+Each loop's curve, refinement and design are independent, so a chunk of loops is one task.
+The chunks' curves stay on the workers (:meth:`Executor.keep` returns futures; in-process
+the values themselves): the price iterations run as reductions over them
+(:class:`~.reduce.ChunkedCurves`: each task returns its chunk's exact partial sums, the
+calling process adds them), and the primal steps gather per-loop vectors of length N only.
+``gathered`` records the name of every task function whose results came back, so a test
+can check that no whole curves are gathered for the price iterations.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ class Executor:
         self.client = self.cluster = None
         self.name = "in-process"
         self.n_workers = 1
+        self.gathered: list[str] = []
 
     def __enter__(self) -> Executor:
         if self.scheduler is not None:
@@ -64,6 +69,8 @@ class Executor:
         return int(min(largest, max(100, -(-n_loops // (4 * self.n_workers)))))
 
     def map(self, fn, args: list[tuple]) -> list:
+        """``fn(*a)`` for every ``a``; the results come back to the caller."""
+        self.gathered.append(fn.__name__)
         if self.client is None:
             return [fn(*a) for a in args]
         futures = [self.client.submit(fn, *a, pure=False) for a in args]
@@ -71,3 +78,32 @@ class Executor:
         for f in futures:
             f.release()
         return out
+
+    def keep(self, fn, args: list[tuple]) -> list:
+        """``fn(*a)`` for every ``a``, left where it ran: futures on Dask (the values
+        in-process), to be used by :meth:`map_on` and freed by :meth:`release`."""
+        if self.client is None:
+            return [fn(*a) for a in args]
+        return [self.client.submit(fn, *a, pure=False) for a in args]
+
+    def put(self, values: list) -> list:
+        """Values made in the calling process, sent to the workers (handles as ``keep``)."""
+        if self.client is None:
+            return list(values)
+        return self.client.scatter(list(values))
+
+    def map_on(self, fn, handles: list, *extra) -> list:
+        """``fn(value, *extra)`` for every kept value, where it lives; results in order."""
+        self.gathered.append(fn.__name__)
+        if self.client is None:
+            return [fn(h, *extra) for h in handles]
+        futures = [self.client.submit(fn, h, *extra, pure=False) for h in handles]
+        out = self.client.gather(futures)
+        for f in futures:
+            f.release()
+        return out
+
+    def release(self, handles: list) -> None:
+        if self.client is not None:
+            for h in handles:
+                h.release()

@@ -4,7 +4,10 @@ Pipeline (each step's facts are derived in its module):
 
 1. one :class:`~.costs.CostTable` per distinct plant (P*(eps) bracketed on a loss grid);
 2. the curves V_i on a geometric grid per loop (:func:`~.curves.build_curves`), computed
-   per chunk of loops -- in-process or on Dask (:mod:`.distributed`);
+   per chunk of loops -- in-process or on Dask (:mod:`.distributed`), and kept there
+   (:class:`~.reduce.ChunkedCurves`): the price iterations are reductions over the chunks,
+   the refinement passes run on them too; the caller gathers per-loop vectors, and the
+   whole curves only for the knapsack fallback and, after the allocation, for the result;
 3. feasibility: loop i needs at least ``w_need_i`` (the least total with an achievable
    split whose loss is below the critical loss and a certified cost); if ``sum w_need >
    W_0`` the fleet is ``infeasible``: the shortfall is ``sum w_need - W_0`` [Hz], and the
@@ -24,11 +27,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import InvalidArgumentError
 from ..validation import check_choice
 from .allocate import Allocation, allocate
 from .costs import CostTable, cost_table
-from .curves import Curves, LinkArrays, build_curves, convexity_report, loop_costs
+from .curves import Curves, LinkArrays, build_curves, loop_costs
+from .reduce import ChunkedCurves, chunk_facts, concat_curves
 from .scenario import Fleet
 
 COSTS = ("loss_aware", "p1")
@@ -140,13 +143,7 @@ def design_chunk(fleet: Fleet, tables: list[CostTable], w: np.ndarray):
 
 
 def _concat(parts: list[Curves]) -> Curves:
-    g = max(p.w.shape[1] for p in parts)
-    if any(p.w.shape[1] != g for p in parts):  # pragma: no cover - same options per chunk
-        raise InvalidArgumentError("chunks returned curves of different grid sizes")
-    mono = (None if any(p.monotone is None for p in parts)
-            else np.concatenate([p.monotone for p in parts]))
-    return Curves(*(np.concatenate([getattr(p, f) for p in parts]) for f in
-                    ("w", "lo", "hi", "w_need", "w_floor")), parts[0].kind, mono)
+    return concat_curves(parts)
 
 
 def _serve_set(w_need: np.ndarray, w0: float) -> np.ndarray:
@@ -178,23 +175,27 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
            else Executor(workers=workers, scheduler=scheduler))
     with ctx as ex:
         chunk = ex.chunk_size(fleet.n_loops, opt.chunk)
+        idx = _chunks(fleet.n_loops, chunk)
+        sizes = [c.size for c in idx]
+        tables = tables_for(fleet, opt.loss_points)
         if cost == "p1":
             from .p1cost import p1_curves
 
-            tables = tables_for(fleet, opt.loss_points)
-            curves = p1_curves(fleet, points=min(opt.points, 8))
-        else:
-            tables = tables_for(fleet, opt.loss_points)
-            parts = ex.map(curves_chunk, [(fleet.take(c), tables, opt.points, fleet.n_loops)
-                                          for c in _chunks(fleet.n_loops, chunk)])
-            curves = _concat(parts)
-        w_need = curves.w_need
+            whole = p1_curves(fleet, points=min(opt.points, 8))
+            cc = ChunkedCurves(ex, ex.put([whole.take(c) for c in idx]), sizes)
+        else:  # the chunks' curves stay where they are computed
+            cc = ChunkedCurves(ex, ex.keep(curves_chunk, [(fleet.take(c), tables, opt.points,
+                                                           fleet.n_loops) for c in idx]), sizes)
+        facts = cc.map(chunk_facts)
+        w_need = np.concatenate([f[0] for f in facts])
+        convex = np.concatenate([f[3] for f in facts])
         served = _serve_set(w_need, w0)
         need_all = float(np.sum(w_need)) if np.all(np.isfinite(w_need)) else float("inf")
         n = fleet.n_loops
-        convex = convexity_report(curves)
         nan = np.full(n, np.nan)
         if not served.all():
+            curves = cc.gather()
+            cc.release()
             unserved = tuple(fleet.names[i] for i in np.flatnonzero(~served))
             short = need_all - w0   # +inf when some loop is out of reach (NEED_CAP)
             w, w_u, loss = np.zeros(n), nan.copy(), nan.copy()
@@ -213,24 +214,25 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
         evaluate = None
         if cost == "loss_aware":
             def evaluate(w):
-                parts = ex.map(design_chunk, [(fleet.take(c), tables, w[c])
-                                              for c in _chunks(n, chunk)])
+                parts = ex.map(design_chunk, [(fleet.take(c), tables, w[c]) for c in idx])
                 return None, np.concatenate([p[3] for p in parts])
 
         passes = opt.refine if cost == "loss_aware" else ()
-        alloc = first = allocate(curves, w0, evaluate=evaluate, gap_tol=opt.gap_tol,
+        alloc = first = allocate(cc, w0, evaluate=evaluate, gap_tol=opt.gap_tol,
                                  convex=convex, fallback=not passes)
         for j, (pts, fac) in enumerate(passes):
             s_lo, s_hi = alloc.extra["dual_segment"]
-            parts = ex.map(refine_chunk, [(fleet.take(c), tables, curves.take(c), alloc.w[c],
-                                           s_lo[c], s_hi[c], pts, fac)
-                                          for c in _chunks(n, chunk)])
-            curves = _concat(parts)
-            alloc = allocate(curves, w0, evaluate=evaluate, gap_tol=opt.gap_tol, convex=convex,
+            refined = ChunkedCurves(ex, ex.keep(refine_chunk, [
+                (fleet.take(c), tables, h, alloc.w[c], s_lo[c], s_hi[c], pts, fac)
+                for c, h in zip(idx, cc.handles, strict=True)]), sizes)
+            cc.release()
+            cc = refined
+            alloc = allocate(cc, w0, evaluate=evaluate, gap_tol=opt.gap_tol, convex=convex,
                              fallback=j == len(passes) - 1)
+        curves = cc.gather()   # for the result only (after the allocation)
+        cc.release()
         if cost == "loss_aware":
-            parts = ex.map(design_chunk, [(fleet.take(c), tables, alloc.w[c])
-                                          for c in _chunks(n, chunk)])
+            parts = ex.map(design_chunk, [(fleet.take(c), tables, alloc.w[c]) for c in idx])
             w_u = np.concatenate([p[0] for p in parts])
             loss = np.concatenate([p[1] for p in parts])
             c_lo = np.concatenate([p[2] for p in parts])
