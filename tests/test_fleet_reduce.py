@@ -61,6 +61,10 @@ def test_price_iterations_on_dask_are_reductions_equal_to_in_process():
         parts = cc.map(chunk_dual, lam)             # one price iteration, on the workers
         assert [len(p) for p in parts] == [2, 2, 2]  # two partials per chunk, no arrays
         assert dual_value(cc, f.total_bandwidth_hz, lam) == ref
+        sent = ChunkedCurves(ex, ex.put([whole.take(c) for c in _chunks(7, 2)]), [2, 2, 2, 1])
+        assert dual_value(sent, f.total_bandwidth_hz, lam) == ref   # curves made here, sent
+        sent.release()
+        ex.gathered.clear()
         res_dask = maximise_dual(cc, f.total_bandwidth_hz)
         # only the reductions (and the per-loop start slope) came back, never curves
         assert set(ex.gathered) == {"chunk_dual", "chunk_slope"}
