@@ -49,6 +49,7 @@ from .reduce import (
     chunk_segment,
     chunk_slope,
     chunk_use,
+    chunk_uses,
     prev_grid,
 )
 
@@ -136,9 +137,32 @@ def maximise_dual(curves: Curves | ChunkedCurves, w0: float, iters: int = 200):
     return best[0], best[1], np.array(hist)
 
 
+def _k_section(cc: ChunkedCurves, w0: float, lo: float, hi: float, probes: int = 15):
+    """Shrink the bracket ``use(lo) > w0 >= use(hi)`` to ``hi - lo <= 1e-14 hi``, with
+    ``probes`` prices per reduction (one round trip each, geometric while ``hi/lo >= 1.01``,
+    then arithmetic): the new bracket is the first probe that fits and the one before."""
+    frac = np.arange(1, probes + 1) / (probes + 1)
+    for _ in range(60):
+        if hi - lo <= 1e-14 * hi:
+            break
+        if lo > 0 and hi / lo < 1.01:
+            lams = lo + (hi - lo) * frac
+        else:
+            base = max(lo, 1e-300)
+            lams = base * (hi / base) ** frac
+        fits = [u <= w0 for u in cc.total(chunk_uses, tuple(float(x) for x in lams))]
+        j = fits.index(True) if True in fits else probes
+        new = (float(lams[j - 1]) if j > 0 else lo, float(lams[j]) if j < probes else hi)
+        if new == (lo, hi):
+            break
+        lo, hi = new
+    return lo, hi
+
+
 def primal(curves: Curves | ChunkedCurves, w0: float, evaluate: Callable | None = None):
     """The upper-bound allocation of the module docstring: ``(w, cost)``. The price search
-    is a reduction (:func:`~.reduce.chunk_use`); only per-loop responses are gathered."""
+    is a reduction (:func:`~.reduce.chunk_use`, then :func:`_k_section` with several prices
+    per reduction); only per-loop responses are gathered."""
     cc = _chunked(curves)
     use = lambda lam: cc.total(chunk_use, lam)[0]  # noqa: E731
     if use(0.0) <= w0:
@@ -146,14 +170,7 @@ def primal(curves: Curves | ChunkedCurves, w0: float, evaluate: Callable | None 
         lam_a = lam_b = 0.0
     else:
         lo, hi = _bracket(lambda lam: use(lam) - w0, _price_scale(cc))
-        for _ in range(200):
-            mid = 0.5 * (lo + hi) if lo > 0 and hi / lo < 1.01 else np.sqrt(max(lo, 1e-300) * hi)
-            if use(mid) > w0:
-                lo = mid
-            else:
-                hi = mid
-            if hi - lo <= 1e-14 * hi:
-                break
+        lo, hi = _k_section(cc, w0, lo, hi)
         lam_a, lam_b = hi, lo
         w_a, c_a = cc.vector(chunk_responses, lam_a)
     grid = (w_a.copy(), c_a.copy())

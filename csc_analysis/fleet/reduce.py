@@ -103,6 +103,11 @@ def chunk_use(c: Curves, lam: float) -> tuple:
     return exact_partial(c.w[np.arange(c.w.shape[0]), _upper_k(c, lam)])
 
 
+def chunk_uses(c: Curves, lams: tuple[float, ...]) -> tuple:
+    """:func:`chunk_use` at several prices at once (one task, one partial per price)."""
+    return tuple(chunk_use(c, lam) for lam in lams)
+
+
 def chunk_responses(c: Curves, lam: float) -> tuple[np.ndarray, np.ndarray]:
     """Per loop: the best response on the upper curve at ``lam``, ``(w, hi)``."""
     rows, k = np.arange(c.w.shape[0]), _upper_k(c, lam)
