@@ -15,20 +15,15 @@ from __future__ import annotations
 
 import logging
 
-from ..errors import InvalidArgumentError
-
 
 class Executor:
     """Context manager with ``map(fn, list_of_arg_tuples) -> list`` and a ``name``."""
 
     def __init__(self, *, workers: int | None = None, scheduler: str | None = None,
                  processes: bool = True, connect_timeout_s: float = 10.0) -> None:
-        if workers is not None and scheduler is not None:
-            raise InvalidArgumentError(f"give either workers or scheduler, not both; got "
-                                       f"workers = {workers!r}, scheduler = {scheduler!r}")
-        if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
-                                    or workers < 1):
-            raise InvalidArgumentError(f"workers must be a positive integer, got {workers!r}")
+        from ..sweep.runner import check_executor_choice  # the sweep's check and message
+
+        check_executor_choice(workers, scheduler)
         self.workers, self.scheduler, self.processes = workers, scheduler, processes
         self.timeout = connect_timeout_s
         self.client = self.cluster = None

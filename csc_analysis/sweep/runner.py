@@ -61,6 +61,17 @@ def _connect(scheduler: str, timeout_s: float):
             f"to run in-process") from exc
 
 
+def check_executor_choice(workers: int | None, scheduler: str | None) -> None:
+    """Either a local cluster of ``workers`` processes or a ``scheduler`` address, not both;
+    ``workers`` a positive integer. Shared by every command that can run on Dask."""
+    if workers is not None and scheduler is not None:
+        raise InvalidArgumentError(f"give either workers or scheduler, not both; got "
+                                   f"workers = {workers!r}, scheduler = {scheduler!r}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
+        raise InvalidArgumentError(f"workers must be a positive integer, got {workers!r}")
+
+
 def run_sweep(grid: Grid, store: str | Path, *, workers: int | None = None,
               scheduler: str | None = None, progress: bool | None = None,
               max_chunks: int | None = None, connect_timeout_s: float = 10.0) -> SweepRun:
@@ -82,12 +93,7 @@ def run_sweep(grid: Grid, store: str | Path, *, workers: int | None = None,
     SchedulerUnreachableError
         The scheduler cannot be reached (nothing written).
     """
-    if workers is not None and scheduler is not None:
-        raise InvalidArgumentError(f"give either workers or scheduler, not both; got "
-                                   f"workers = {workers!r}, scheduler = {scheduler!r}")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
-                                or workers < 1):
-        raise InvalidArgumentError(f"workers must be a positive integer, got {workers!r}")
+    check_executor_choice(workers, scheduler)
     t0 = time.perf_counter()
     SweepStore.check(store, grid)            # refuse before touching anything
     client = cluster = None
