@@ -42,9 +42,10 @@ def reference_least_loss(sc, w):
     if not np.isfinite(e[i]):
         return np.inf
     a, b = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
-    r = scipy.optimize.minimize_scalar(lambda x: float(loss(x)[0]), bounds=(a, b),
-                                       method="bounded", options={"xatol": 1e-3})
-    return min(float(e[i]), float(r.fun))
+    with np.errstate(invalid="ignore"):  # +inf at infeasible splits: scipy takes inf - inf
+        r = scipy.optimize.minimize_scalar(lambda x: float(loss(x)[0]), bounds=(a, b),
+                                           method="bounded", options={"xatol": 1e-3})
+    return min(float(e[i]), float(r.fun)) if np.isfinite(r.fun) else float(e[i])
 
 
 def reference_cost(sc, w):
@@ -61,8 +62,10 @@ def test_two_loops_against_brute_force_grid():
     res = solve_fleet(fleet, baselines=False)
     w0 = fleet.total_bandwidth_hz
     scs = [fleet.loop_scenario(i) for i in range(2)]
-    # a grid around the allocation (cost is flat far away; the grid has to resolve the min)
-    w1 = res.w[0] * np.linspace(0.8, 1.2, 41)
+    # a coarse grid over the whole budget (so a better optimum far from the allocation
+    # would be seen) and a fine one around the allocation (the cost is flat: the fine grid
+    # resolves the minimum)
+    w1 = np.concatenate([w0 * np.linspace(0.02, 0.98, 25), res.w[0] * np.linspace(0.8, 1.2, 41)])
     tot = np.array([reference_cost(scs[0], a) + reference_cost(scs[1], w0 - a) for a in w1])
     brute = float(np.min(tot))
     a = res.allocation
