@@ -86,6 +86,15 @@ def gain_matrix(values: list[float], sc: Scenario) -> np.ndarray:
     return np.array(values, dtype=float).reshape(m, n)
 
 
+def add_dask_arguments(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--workers N | --scheduler ADDRESS`` (mutually exclusive): where ``what`` runs."""
+    g = parser.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, default=None, metavar="N",
+                   help=f"run {what} on a local Dask cluster of N worker processes")
+    g.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help=f"run {what} on an existing Dask scheduler, e.g. tcp://127.0.0.1:8786")
+
+
 def fast_requested(args: argparse.Namespace) -> bool:
     """``--fast`` given, or the environment variable ``CSC_FAST`` set (and not ``0``)."""
     return bool(args.fast) or os.environ.get("CSC_FAST", "") not in ("", "0")

@@ -7,7 +7,7 @@ import argparse
 import numpy as np
 
 from ...errors import ScenarioError
-from ..common import print_json, print_table
+from ..common import add_dask_arguments, print_json, print_table
 
 NAME = "fleet"
 HELP = ("split one band W_0 across N loops at least total cost (loss-aware LQ or P1's J), "
@@ -23,11 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of --random (default 0)")
     p.add_argument("--cost", default="loss_aware", help="loss_aware (default: the loss-aware "
                    "LQ gain's expected cost, certified) or p1 (P1's J at the DE design)")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="run the per-loop work on a local Dask cluster of N processes")
-    g.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="run it on an existing Dask scheduler, e.g. tcp://127.0.0.1:8786")
+    add_dask_arguments(p, "the per-loop work")
     p.add_argument("--no-baselines", action="store_true", help="skip the baselines")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
 

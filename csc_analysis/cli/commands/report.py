@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import argparse
 
-from ..common import add_scenario_arguments, fast_requested, print_json, scenario_from_args
+from ..common import (
+    add_dask_arguments,
+    add_scenario_arguments,
+    fast_requested,
+    print_json,
+    scenario_from_args,
+)
 
 NAME = "report"
 HELP = ("build the HTML report: scenario, errata, reproduction and claim verdicts, "
@@ -16,11 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="report folder (index.html)")
     p.add_argument("--fast", action="store_true", help="coarse grids and short Monte Carlo "
                    "(CI; also when CSC_FAST=1); same code path")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="run the sweeps on a local Dask cluster of N processes")
-    g.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="run the sweeps on an existing Dask scheduler")
+    add_dask_arguments(p, "the sweeps")
     p.add_argument("--loss-threshold", type=float, default=0.5,
                    help="contour level of the packet-loss maps (default 0.5)")
     p.add_argument("--rate-threshold", type=float, default=1.0,

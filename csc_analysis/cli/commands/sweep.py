@@ -7,7 +7,13 @@ import argparse
 import numpy as np
 
 from ...errors import ScenarioError
-from ..common import add_scenario_arguments, print_json, print_table, scenario_from_args
+from ..common import (
+    add_dask_arguments,
+    add_scenario_arguments,
+    print_json,
+    print_table,
+    scenario_from_args,
+)
 
 NAME = "sweep"
 HELP = ("sweep scenario fields over a grid (P1 by batched DE, certified bounds), persisting "
@@ -41,11 +47,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "network.d_max_s=0.06:0.1:5 or sensing.box_upper=scale:0.5,1,2")
     p.add_argument("--out", metavar="STORE", required=True,
                    help="store directory (created, or resumed if it holds this grid)")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="run on a local Dask cluster of N worker processes")
-    g.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="run on an existing Dask scheduler, e.g. tcp://127.0.0.1:8786")
+    add_dask_arguments(p, "the sweep")
     p.add_argument("--chunk-size", type=int, default=None, help="points per batched DE call")
     p.add_argument("--design", default=None, help="'de' (default) or 'lq_split'")
     p.add_argument("--no-bounds", action="store_true", help="skip the LMI rates and the "
