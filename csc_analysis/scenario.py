@@ -275,15 +275,23 @@ class Scenario:
         return out
 
     def with_overrides(self, overrides: dict[str, Any]) -> Scenario:
-        """A new scenario with ``section.key`` fields replaced (validated again)."""
-        data = self.to_dict()
+        """A new scenario with ``section.key`` fields replaced (validated again: the
+        changed sections are rebuilt and the whole scenario re-runs its checks; the
+        unchanged sections are shared, being immutable)."""
+        changed: dict[str, dict[str, Any]] = {}
         for key, value in overrides.items():
             sec, _, fld = key.partition(".")
-            if sec not in _SECTIONS or not fld or fld not in data[sec]:
+            if sec not in _SECTIONS or not fld or fld not in _FIELD_NAMES[sec]:
                 raise ScenarioError(f"unknown scenario field {key!r}; known fields: "
                                     f"{', '.join(known_fields())}")
-            data[sec][fld] = value
-        return from_dict(data)
+            changed.setdefault(sec, {})[fld] = value
+        sections = {}
+        for sec, fields in changed.items():
+            try:
+                sections[sec] = dataclasses.replace(getattr(self, sec), **fields)
+            except TypeError as exc:
+                raise ScenarioError(f"[{sec}]: {exc}") from exc
+        return dataclasses.replace(self, **sections)
 
     @property
     def n_states(self) -> int:
@@ -295,6 +303,10 @@ _SECTIONS = ("plant", "weights", "control", "sensing", "uplink", "downlink", "ne
 _SECTION_TYPES = {"plant": Plant, "weights": Weights, "control": ControlSpec,
                   "sensing": Sensing, "uplink": LinkSpec, "downlink": LinkSpec,
                   "network": Network, "de": DESettings, "simulation": SimulationSettings}
+
+
+_FIELD_NAMES = {sec: frozenset(f.name for f in dataclasses.fields(cls))
+                for sec, cls in _SECTION_TYPES.items()}
 
 
 def known_fields() -> list[str]:

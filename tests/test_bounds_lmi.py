@@ -182,3 +182,55 @@ def test_never_feasible_below_the_true_minimum_near_the_boundary(table2, rel):
     if pt.status == "feasible":
         assert pt.certificate.verified
         assert mean_square_rate(a, b, pt.gain, eps) <= rho * (1 + 1e-9)
+
+
+def test_elia_bound_in_closed_form_matches_an_mpmath_root():
+    """Elia's single-input bound is the root r of eps prod_{|z|^2 > r} |z|^2 / r = 1; the
+    closed form (piecewise-linear in log r) against mpmath bisection at 40 digits."""
+    import mpmath
+
+    from csc_analysis.bounds.lmi import analytic_rate_lower_bounds
+
+    mpmath.mp.dps = 40
+    rng = np.random.default_rng(11)
+    for _ in range(6):
+        n = int(rng.integers(2, 5))
+        lam = np.sort(rng.uniform(1.05, 3.0, n))[::-1]       # unstable moduli |z|
+        a = np.diag(lam) + np.triu(rng.normal(size=(n, n)), 1) * 0.1
+        b = rng.normal(size=(n, 1)) + 0.5                     # controllable (generic)
+        sq = [mpmath.mpf(float(z)) ** 2 for z in np.linalg.eigvals(a).real]
+        eps = np.array([1e-4, 0.01, 0.2, 0.7])
+        got = analytic_rate_lower_bounds(a, b, eps)
+        for e, g in zip(eps, got, strict=True):
+            f = lambda r, e=e: mpmath.log(e) + mpmath.fsum(  # noqa: E731
+                mpmath.log(s) - mpmath.log(r) for s in sq if s > r)
+            lo, hi = mpmath.mpf(1e-30), max(sq)
+            for _ in range(200):
+                mid = (lo + hi) / 2
+                lo, hi = (mid, hi) if f(mid) > 0 else (lo, mid)
+            ref = max(float(lo), e * float(max(sq)))
+            assert g == pytest.approx(ref, rel=1e-11)
+            assert g <= ref * (1 + 1e-15)   # the 1e-12 margin keeps it a lower bound
+            assert analytic_rate_lower_bound(a, b, float(e))[0] == g
+
+
+def test_batched_gain_certificates_agree_with_the_single_certificate(table2):
+    from csc_analysis.bounds.lmi import gain_certificate, gain_certificates
+    from csc_analysis.model.design import P1Problem
+
+    prob = P1Problem.from_scenario(table2)
+    a, b = prob.a_tilde, prob.b_tilde
+    rng = np.random.default_rng(5)
+    gains = rng.normal(size=(60, 1, 3)) * rng.uniform(0.1, 40.0, (60, 1, 1))
+    losses = rng.uniform(0.0, 1.0, 60)
+    for tol in (1e-9, -1.0):  # -1: every certificate must fail its LMI check
+        rate, ok = gain_certificates(a, b, gains, losses, cert_tol=tol)
+        for q in range(gains.shape[0]):
+            c = gain_certificate(a, b, gains[q], float(losses[q]), cert_tol=tol)
+            assert bool(ok[q]) == c.verified
+            assert rate[q] == pytest.approx(c.exact_rate, rel=1e-13)
+            # the rate is the spectral radius of T_K, from scratch
+            ac = a + b @ gains[q]
+            t = losses[q] * np.kron(a, a) + (1 - losses[q]) * np.kron(ac, ac)
+            assert rate[q] == pytest.approx(np.max(np.abs(np.linalg.eigvals(t))), rel=1e-12)
+        assert ok.all() if tol > 0 else not ok.any()

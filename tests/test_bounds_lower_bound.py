@@ -93,9 +93,11 @@ def test_direct_clarabel_path_equals_cvxpys_own_solve(table2, variant):
         xn = rng.normal(size=prob.n_states)
         xn /= np.linalg.norm(xn)
         eps, e0 = float(rng.uniform(0.0, 0.7)), float(rng.uniform(0.0, 1e-3))
-        status, value, _ = program.solve(xn, rho, eps, e0)
-        direct_x = None if status != "optimal" else np.array(program.x.value)
+        status, value, reason = program.solve(xn, rho, eps, e0)
+        assert reason.startswith("CLARABEL: ")  # the first attempt decided it
+        direct_x = None if status != "optimal" else np.array(program.solution["x"])
         assert program._direct is not None  # the direct path was built and checked
+        program.set_parameters(program.parameter_vector(xn, rho, eps, e0))
         ref = solve(program.problem)  # the same Parameters, through cvxpy
         assert status == ref.status
         if status == "optimal":

@@ -185,3 +185,28 @@ def test_scenario_is_a_value_object(table2):
     assert isinstance(table2, Scenario)
     assert table2.n_states == 3
     assert from_dict(table2.to_dict()).to_dict() == table2.to_dict()
+
+
+def test_with_overrides_equals_a_rebuild_from_the_toml_layout():
+    """with_overrides rebuilds only the changed sections; the result must equal building
+    the whole scenario again from its dict layout, and bad values must fail the same way."""
+    from csc_analysis.scenario import from_dict, table2
+
+    base = table2()
+    over = {"control.rho": 0.9991, "sensing.bits": 5, "network.d_max_s": 0.07,
+            "uplink.snr_db": 25.0, "plant.sample_time_s": 0.02, "de.population": 12, "simulation.seed": 3}
+    data = base.to_dict()
+    for key, value in over.items():
+        sec, _, fld = key.partition(".")
+        data[sec][fld] = value
+    assert base.with_overrides(over).to_dict() == from_dict(data).to_dict()
+    assert base.to_dict() == table2().to_dict()  # the base is unchanged
+    for bad in ({"control.rho": 1.5}, {"sensing.bits": 0}, {"control.nope": 1}):
+        with pytest.raises(ValueError) as exc:
+            base.with_overrides(bad)
+        data = base.to_dict()
+        sec, _, fld = next(iter(bad)).partition(".")
+        data[sec][fld] = next(iter(bad.values()))
+        with pytest.raises(ValueError) as ref:
+            from_dict(data)
+        assert type(exc.value) is type(ref.value)

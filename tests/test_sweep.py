@@ -399,11 +399,12 @@ def test_lower_bound_with_shared_splits_equals_the_per_point_bound():
     from csc_analysis.sweep import compute
 
     scs = [BASE.with_overrides({"control.rho": rho, "sensing.bits": r})
-           for rho, r in [(0.9999, 6), (0.999, 6), (0.9995, 6), (0.9999, 5)]]
+           for rho, r in [(0.9999, 6), (0.999, 6), (0.9995, 6), (0.9999, 5), (0.99, 6)]]
     prob = P1Problem.from_scenarios(scs)
     compute._SPLITS.clear()
     shared = compute._lower_bound(prob, scs)
-    assert len(compute._SPLITS) == 2  # r = 6 shared by three rho values, r = 5 alone
+    assert len(compute._SPLITS) == 2  # r = 6 shared by four rho values, r = 5 alone
+    assert shared[4] == np.inf  # rho = 0.99 is below Theorem 4's floor: certified infeasible
     for i in range(len(scs)):
         ref = p1_lower_bound(prob.instance(i))
         assert ref.split.confirmation.agrees

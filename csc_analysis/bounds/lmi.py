@@ -174,6 +174,53 @@ def gain_certificate(a_tilde, b_tilde, gain, loss: float, rho: float | None = No
     return verify_certificate(a_t, b_t, k, vec_p.reshape(n, n), rho_c, float(loss), cert_tol)
 
 
+def gain_certificates(a_tilde, b_tilde, gains, losses,
+                      cert_tol: float = CERT_TOL) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`gain_certificate` for a batch: ``gains`` (Q, m, n) at ``losses`` (Q,).
+
+    Returns ``(exact_rate, verified)``, each of shape (Q,): the spectral radius r(T_K) and
+    whether the certificate of :func:`gain_certificate` (P solving the same linear equation
+    at ``rho' = r(T_K)(1 + CERT_MARGIN)``, re-checked as :func:`verify_certificate` checks
+    it) holds. The same arithmetic as the single call, on stacked arrays.
+    """
+    a_t = np.asarray(a_tilde, float)
+    b_t = np.asarray(b_tilde, float)
+    k = np.asarray(gains, float)
+    eps = np.asarray(losses, float)
+    n = a_t.shape[0]
+    q = eps.size
+    if q == 0:
+        return np.empty(0), np.zeros(0, bool)
+    t_k = _operator(a_t, b_t, k, eps)
+    rate = np.max(np.abs(np.linalg.eigvals(t_k)), axis=-1)
+    rho_c = rate * (1.0 + CERT_MARGIN) + 1e-300
+    ok = rho_c > rate
+    lhs = rho_c[:, None, None] * np.eye(n * n) - np.swapaxes(t_k, -1, -2)
+    vec_p = np.full((q, n * n), np.nan)
+    rhs = np.eye(n).ravel()
+    try:
+        vec_p[ok] = np.linalg.solve(lhs[ok], rhs[None, :, None].repeat(int(ok.sum()), 0))[..., 0]
+    except np.linalg.LinAlgError:  # one singular system: solve them one by one
+        for i in np.flatnonzero(ok):
+            try:
+                vec_p[i] = np.linalg.solve(lhs[i], rhs)
+            except np.linalg.LinAlgError:
+                ok[i] = False
+    p = vec_p.reshape(q, n, n)
+    p = 0.5 * (p + np.swapaxes(p, -1, -2))
+    p = np.where(ok[:, None, None], p, 0.0)
+    eig_p = np.linalg.eigvalsh(p)
+    ok &= eig_p[:, -1] > 0
+    p = p / np.where(ok, eig_p[:, -1], 1.0)[:, None, None]
+    a_c = a_t + np.einsum("ij,qjk->qik", b_t, k)
+    e = eps[:, None, None]
+    lmi = (rho_c[:, None, None] * p - e * (a_t.T @ p @ a_t)
+           - (1.0 - e) * (np.swapaxes(a_c, -1, -2) @ p @ a_c))
+    lmi_min = np.linalg.eigvalsh(0.5 * (lmi + np.swapaxes(lmi, -1, -2)))[:, 0]
+    ok &= (eig_p[:, 0] > 0) & (rate <= rho_c * (1.0 + cert_tol)) & (lmi_min >= -cert_tol)
+    return rate, ok
+
+
 def _eigen_split(a_t, b_t, tol=1e-9):
     """Eigenvalues of A~, split into (controllable, uncontrollable) by the PBH test."""
     n = a_t.shape[0]
@@ -195,24 +242,56 @@ def analytic_rate_lower_bound(a_tilde, b_tilde, loss: float) -> tuple[float, str
     b_t = check_matrix("b_tilde", b_tilde, (a_t.shape[0], None))
     eps = float(check_probability("loss", loss))
     ctrl, unctrl = _eigen_split(a_t, b_t)
+    values, names = _analytic_candidates(ctrl, unctrl, b_t.shape[1], np.array([eps]))
+    best = int(np.argmax(values[:, 0]))
+    return float(values[best, 0]), names[best]
+
+
+def analytic_rate_lower_bounds(a_tilde, b_tilde, losses) -> np.ndarray:
+    """:func:`analytic_rate_lower_bound`'s value at each of ``losses`` (one eigenvalue
+    split of A~ for all of them)."""
+    a_t = check_square("a_tilde", a_tilde)
+    b_t = check_matrix("b_tilde", b_tilde, (a_t.shape[0], None))
+    eps = np.asarray(losses, float)
+    ctrl, unctrl = _eigen_split(a_t, b_t)
+    return _analytic_candidates(ctrl, unctrl, b_t.shape[1], eps.ravel())[0].max(
+        axis=0).reshape(eps.shape)
+
+
+def _elia_root(lam: np.ndarray, eps: np.ndarray) -> np.ndarray:
+    """The root r of ``eps prod_{lam_i > r} lam_i / r = 1`` (lam > 0), for each eps in
+    (0, 1]: ``g(log r) = log eps + sum_{lam_i > r} (log lam_i - log r)`` is continuous,
+    piecewise linear and decreasing; on the piece where the c largest lam_i exceed r the
+    root is ``log r = (log eps + sum_{i<=c} log lam_i) / c``, and it is the piece's own when
+    it lies in ``[log lam_(c+1), log lam_(c)]``. Closed form, no iteration."""
+    ll = np.sort(np.log(lam))[::-1]                      # log lam_(1) >= log lam_(2) ...
+    c = np.arange(1, ll.size + 1)
+    cand = (np.log(eps)[:, None] + np.cumsum(ll)[None, :]) / c[None, :]   # (Q, c)
+    below = np.concatenate([ll[1:], [-np.inf]])
+    inside = (cand >= below[None, :]) & (cand <= ll[None, :])
+    # eps <= 1 puts the root below lam_(1); ties at a breakpoint: take the first piece
+    idx = np.argmax(inside, axis=1)
+    root = cand[np.arange(eps.size), idx]
+    return np.where(inside.any(axis=1), np.exp(root), np.nan)
+
+
+def _analytic_candidates(ctrl, unctrl, n_inputs: int, eps: np.ndarray):
+    """The candidate lower bounds (rows) at each loss (columns) and their names."""
     sq = np.concatenate([ctrl, unctrl])
-    cands = [(eps * float(sq.max(initial=0.0)), "analytic: eps r(A~)^2")]
+    rows = [eps * float(sq.max(initial=0.0))]
+    names = ["analytic: eps r(A~)^2"]
     if unctrl.size:
-        cands.append((float(unctrl.max()), "analytic: uncontrollable eigenvalue |z|^2"))
-    if b_t.shape[1] == 1 and eps > 0 and ctrl.size and ctrl.max() > 0:
+        rows.append(np.full(eps.shape, float(unctrl.max())))
+        names.append("analytic: uncontrollable eigenvalue |z|^2")
+    if n_inputs == 1 and ctrl.size and ctrl.max() > 0:
         lam = ctrl[ctrl > 0]
-
-        def g(log_rho):  # log(eps prod_{|z|^2 > rho} |z|^2/rho); decreasing in rho
-            r = np.exp(log_rho)
-            big = lam[lam > r]
-            return np.log(eps) + float(np.sum(np.log(big) - log_rho))
-
-        lo, hi = np.log(lam.max()) - 60.0, np.log(lam.max())
-        if g(lo) > 0:  # else the bound is below exp(lo): negligible
-            root = scipy.optimize.brentq(g, lo, hi, xtol=1e-15, rtol=1e-15)
-            cands.append((float(np.exp(root)) * (1.0 - 1e-12),
-                          "analytic: Elia (2005) single-input mean-square bound"))
-    return max(cands, key=lambda c: c[0])
+        pos = eps > 0
+        elia = np.zeros(eps.shape)
+        if pos.any():
+            elia[pos] = np.nan_to_num(_elia_root(lam, eps[pos]), nan=0.0) * (1.0 - 1e-12)
+        rows.append(elia)
+        names.append("analytic: Elia (2005) single-input mean-square bound")
+    return np.vstack(rows), names
 
 
 @dataclass(frozen=True, eq=False)

@@ -53,9 +53,10 @@ from .lmi import (
     CLARABEL_ONLY,
     RateLMI,
     _analytic_loss_upper,
-    analytic_rate_lower_bound,
+    analytic_rate_lower_bounds,
     best_rate,
     gain_certificate,
+    gain_certificates,
     polish_gain,
 )
 
@@ -114,16 +115,13 @@ def loss_table(a_tilde, b_tilde, losses=None, *, tol: float = 1e-6) -> LossTable
     return LossTable(a_t, b_t, nodes, lo, hi, gains, ok, solves)
 
 
-def _certified_rate(table: LossTable, gain, loss: float) -> float:
-    c = gain_certificate(table.a_tilde, table.b_tilde, gain, loss)
-    return c.exact_rate if c.verified else np.inf
-
-
 def best_rate_bracket(table: LossTable, losses) -> tuple[np.ndarray, np.ndarray]:
     """Certified ``(lower, upper)`` of b(eps) at each loss (module docstring), solver-free.
 
     ``losses`` in [0, 1], any shape (NaN gives a NaN bracket); returns two arrays of
-    that shape.
+    that shape. All losses at once: one batch of gain re-certifications
+    (:func:`~csc_analysis.bounds.lmi.gain_certificates`) and one eigenvalue split for the
+    analytic bound.
     """
     eps = np.asarray(losses, dtype=float)
     outside = np.isfinite(eps) & ((eps < 0.0) | (eps > 1.0)) | np.isinf(eps)
@@ -131,23 +129,27 @@ def best_rate_bracket(table: LossTable, losses) -> tuple[np.ndarray, np.ndarray]
         raise InvalidArgumentError(f"losses must lie in [0, 1] (or be NaN), got "
                                    f"{eps[outside].ravel()[0]!r}")
     flat = eps.ravel()
-    lower, upper = np.empty(flat.size), np.empty(flat.size)
-    nodes = table.losses
-    for q, e in enumerate(flat):
-        if not np.isfinite(e):  # no loss, no bracket
-            lower[q] = upper[q] = np.nan
-            continue
-        i = int(np.searchsorted(nodes, e, side="right")) - 1
-        j = int(np.searchsorted(nodes, e, side="left"))
-        lo = max(float(table.rate_lower[i]),
-                 analytic_rate_lower_bound(table.a_tilde, table.b_tilde, float(e))[0])
-        hi = float(table.rate_upper[j])
-        if table.verified[j]:
-            c = (1.0 - nodes[j]) / (1.0 - e) if e < nodes[j] else 1.0
-            hi = min(hi, _certified_rate(table, c * table.gains[j], float(e)))
-        if table.verified[i] and i != j:
-            hi = min(hi, _certified_rate(table, table.gains[i], float(e)))
-        lower[q], upper[q] = min(lo, hi), hi
+    lower, upper = np.full(flat.size, np.nan), np.full(flat.size, np.nan)
+    q = np.flatnonzero(np.isfinite(flat))  # no loss, no bracket
+    if q.size:
+        e = flat[q]
+        nodes = table.losses
+        i = np.searchsorted(nodes, e, side="right") - 1
+        j = np.searchsorted(nodes, e, side="left")
+        lo = np.maximum(table.rate_lower[i],
+                        analytic_rate_lower_bounds(table.a_tilde, table.b_tilde, e))
+        hi = table.rate_upper[j].astype(float)
+        # the proof's gain c K_j (c = (1-e_j)/(1-eps)) and K_i, re-certified at eps
+        use_j = table.verified[j]
+        use_i = table.verified[i] & (i != j)
+        c = np.where(e < nodes[j], (1.0 - nodes[j]) / np.where(e < 1.0, 1.0 - e, 1.0), 1.0)
+        cand = np.concatenate([c[use_j, None, None] * table.gains[j[use_j]],
+                               table.gains[i[use_i]]])
+        owner = np.concatenate([np.flatnonzero(use_j), np.flatnonzero(use_i)])
+        rate, ok = gain_certificates(table.a_tilde, table.b_tilde, cand,
+                                     np.concatenate([e[use_j], e[use_i]]))
+        np.minimum.at(hi, owner, np.where(ok, rate, np.inf))
+        lower[q], upper[q] = np.minimum(lo, hi), hi
     return lower.reshape(eps.shape), upper.reshape(eps.shape)
 
 

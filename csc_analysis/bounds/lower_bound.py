@@ -144,8 +144,53 @@ def p1_lower_bound(problem: P1Problem, *, instance: int = 0, split: SplitResult 
     if status != "optimal":
         return LowerBound(nan, "unknown", kept, eps_min, nan, None, None, floor, split, reason)
     return LowerBound(float(scale**2 * value * (1.0 - 1e-7)), "optimal", kept, eps_min,
-                      float(program.e.value), scale * np.asarray(program.v.value),
-                      scale * np.asarray(program.x.value), floor, split, reason)
+                      program.solution["eps"], scale * program.solution["v"],
+                      scale * program.solution["x"], floor, split, reason)
+
+
+def p1_lower_bound_values(problem: P1Problem, splits, *,
+                          options: SolverOptions = DEFAULT_SOLVER) -> np.ndarray:
+    """``p1_lower_bound(problem.instance(i), split=splits[i]).value`` for every instance
+    ``i`` (the sweep's path): the per-instance numbers (least loss, scale, ``E_0``, rho) in
+    one array program, then one re-solve of the plant's compiled relaxation per instance.
+    ``+inf`` where P1 is certified infeasible, NaN where a status is unknown.
+
+    ``splits``: one :class:`~csc_analysis.bounds.bandwidth.SplitResult` per instance (e.g.
+    :func:`~csc_analysis.bounds.bandwidth.least_loss_split`; only its status and least
+    loss are used).
+    """
+    n_i = problem.n_instances
+    splits = list(splits)
+    if len(splits) != n_i:
+        raise InvalidArgumentError(f"splits: expected one per instance ({n_i}), got "
+                                   f"{len(splits)}")
+    out = np.full(n_i, np.nan)
+    loss = np.array([float(sp.packet_loss) if sp.status == "optimal" else np.nan
+                     for sp in splits])
+    infeasible = np.array([sp.status == "infeasible" for sp in splits])
+    out[infeasible] = np.inf
+    ok = ~infeasible & np.isfinite(loss)
+    eps_min = np.maximum(0.0, loss - EPS_MARGIN)
+    if np.any(ok & ~(eps_min < 1.0)):
+        bad = float(eps_min[ok & ~(eps_min < 1.0)][0])
+        raise InvalidArgumentError(f"the least achievable loss must be < 1 for this bound, "
+                                   f"got eps_min = {bad:g}")
+    x0 = np.asarray(problem.estimate, float)
+    scale = np.linalg.norm(x0, axis=1)
+    out[ok & (scale == 0)] = 0.0
+    e0 = np.asarray(_quantization_error_power(problem.box_lower, problem.box_upper,
+                                              problem.bits), float)
+    rho = np.asarray(problem.rho, float)
+    program = None
+    for i in np.flatnonzero(ok & (scale > 0)):
+        program = program or relaxation_program(problem.instance(int(i)))
+        status, value, _ = program.solve(x0[i] / scale[i], float(rho[i]), float(eps_min[i]),
+                                         float(e0[i]) / scale[i] ** 2, options)
+        if status == "infeasible":
+            out[i] = np.inf
+        elif status == "optimal":
+            out[i] = float(scale[i] ** 2 * value * (1.0 - 1e-7))
+    return out
 
 
 class RelaxationProgram:
@@ -159,7 +204,7 @@ class RelaxationProgram:
         a_t, b_t, n, m, hor = (prob.a_tilde, prob.b_tilde, prob.n_states, prob.n_inputs,
                                prob.horizon)
         p = prob.p_lyapunov
-        self._a, self._p = a_t, p
+        self._a, self._b, self._p = a_t, b_t, p
         q_h, r_h, pf_h, p_h = (_sqrt_psd(prob.q), _sqrt_psd(prob.r),
                                _sqrt_psd(prob.p_terminal), _sqrt_psd(p))
         w_f = 0.5 if cf == "printed" else 1.0
@@ -169,8 +214,8 @@ class RelaxationProgram:
         self.xn = cp.Parameter(n, name="x0_normalised")
         self.eps_min = cp.Parameter(name="eps_min")
         self.c_r = cp.Parameter(nonneg=True, name="one_over_one_minus_eps_min_squared")
-        self.va = cp.Parameter(nonneg=True, name="A_x0_P_norm_squared")
-        self.rhs = cp.Parameter(name="rho_x0_P_norm_squared")
+        self.g = cp.Parameter(m, name="B_P_A_x0")
+        self.room = cp.Parameter(name="rho_x0_P_norm_squared_minus_A_x0_P_norm_squared")
         self.e0s = cp.Parameter(nonneg=True, name="E0_over_x0_norm_squared")
         cost = (cp.sum_squares(self.x[:hor] @ q_h.T) + self.c_r * cp.sum_squares(self.v @ r_h.T)
                 + w_f * cp.sum_squares(pf_h @ self.x[hor]))
@@ -178,37 +223,73 @@ class RelaxationProgram:
                 self.e >= self.eps_min, self.e <= 1.0]
         if keep_convergence:
             m_in = prob.b_continuous if cf == "printed" else b_t
-            ax = a_t @ self.xn
-            cons.append(self.e * self.va
-                        + cp.quad_over_lin(p_h @ (self.x[1] - self.e * ax), 1.0 - self.e)
+            # the form of the module docstring with x_1 = A~X + B~v_0 substituted and
+            # |A~X|_P^2 moved to the right: the same set, without the cancellation of two
+            # numbers of size |X|_P^2 whose difference (the room) is ~1e-6 of them near the
+            # feasibility edge, where Clarabel otherwise stops "almost solved"
+            cons.append(2.0 * (self.g @ self.v[0])
+                        + cp.quad_over_lin(p_h @ b_t @ self.v[0], 1.0 - self.e)
                         + self.e0s * cp.quad_over_lin(p_h @ m_in @ self.v[0], 1.0 - self.e)
-                        <= self.rhs)
+                        <= self.room)
         self.problem = cp.Problem(cp.Minimize(cost), cons)
         if not self.problem.is_dcp(dpp=True):  # pragma: no cover - a programming error
             raise RuntimeError("the P1 relaxation is not DPP")
-        self._params = (self.xn, self.eps_min, self.c_r, self.va, self.rhs, self.e0s)
+        self._params = (self.xn, self.eps_min, self.c_r, self.g, self.room, self.e0s)
         self._direct: _DirectClarabel | None = None
         self._direct_tried = False
+        self.solution: dict | None = None
+
+    def parameter_vector(self, xn, rho: float, eps_min: float,
+                         e0_scaled: float) -> np.ndarray:
+        """The values of the program's Parameters (in their order, flattened) for one
+        instance: ``x = X^_0/|X^_0|``, eps_min, ``1/(1-eps_min)^2``, ``B~'PA~x``,
+        ``rho |x|_P^2 - |A~x|_P^2`` and ``E_0/|X^_0|^2``."""
+        xn = np.asarray(xn, float)
+        ax = self._a @ xn
+        room = float(rho) * float(xn @ self._p @ xn) - float(ax @ self._p @ ax)
+        return np.concatenate([xn, [float(eps_min), 1.0 / (1.0 - float(eps_min)) ** 2],
+                               self._b.T @ self._p @ ax, [room, float(e0_scaled)]])
+
+    def set_parameters(self, pvec) -> None:
+        """Set the cvxpy Parameters from :meth:`parameter_vector` (the path through cvxpy)."""
+        k = 0
+        for p in self._params:
+            size = int(np.prod(p.shape)) if p.shape else 1
+            p.value = pvec[k:k + size].reshape(p.shape) if p.shape else float(pvec[k])
+            k += size
 
     def solve(self, xn, rho: float, eps_min: float, e0_scaled: float,
               options: SolverOptions = DEFAULT_SOLVER) -> tuple[str, float, str]:
-        """Set the Parameters and solve; returns (status, value, solver reason)."""
-        xn = np.asarray(xn, float)
-        ax = self._a @ xn
-        self.xn.value = xn
-        self.eps_min.value = float(eps_min)
-        self.c_r.value = 1.0 / (1.0 - float(eps_min)) ** 2
-        self.va.value = float(ax @ self._p @ ax)
-        self.rhs.value = float(rho) * float(xn @ self._p @ xn)
-        self.e0s.value = float(e0_scaled)
+        """Solve for one instance; returns (status, value, solver reason) and leaves the
+        optimal ``X``, ``v`` and ``eps`` in :attr:`solution` (None unless optimal).
+
+        The first attempt, when it is Clarabel, runs on the compiled parameter-to-data map
+        (:meth:`_DirectClarabel.solve_fast`); any status but solved or infeasible, or
+        another solver, goes through cvxpy with every attempt of ``options``."""
+        pvec = self.parameter_vector(xn, rho, eps_min, e0_scaled)
+        self.solution = None
         if not self._direct_tried:
             self._direct_tried = True
+            self.set_parameters(pvec)
             self._direct = _DirectClarabel.build(self.problem, self._params)
         direct = self._direct
-        pvec = np.concatenate([np.ravel(p.value) for p in self._params])
+        if direct is not None and options.attempts and options.attempts[0][0] == cp.CLARABEL:
+            # the first attempt straight through Clarabel; a status other than solved or
+            # infeasible falls through to every attempt of ``options`` (the same judgement)
+            fast = direct.solve_fast(pvec, options.attempts[0][1])
+            if fast is not None:
+                status, value, reason, sol = fast
+                if status == "optimal":
+                    self.solution = {"x": sol[self.x], "v": sol[self.v],
+                                     "eps": float(sol[self.e])}
+                return status, value, reason
+        self.set_parameters(pvec)
         run = None if direct is None else (lambda solver, settings:
                                            direct.run(pvec, solver, settings))
         out = solve(self.problem, options, run)
+        if out.status == "optimal":
+            self.solution = {"x": np.asarray(self.x.value), "v": np.asarray(self.v.value),
+                             "eps": float(self.e.value)}
         return out.status, float(out.value) if out.status == "optimal" else float("nan"), \
             out.reason
 
@@ -290,6 +371,75 @@ class _DirectClarabel:
         finally:
             for p, v in zip(params, saved, strict=True):
                 p.value = v
+
+    def _fast_setup(self, settings: dict) -> bool:
+        """Cones, settings, the upper-triangle part of P's pattern and the variables'
+        offsets in Clarabel's x (from the last cone-stuffing inverse data), once."""
+        if getattr(self, "_fast", None) is not None:
+            return self._fast is not False
+        from cvxpy.reductions.inverse_data import InverseData
+        from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import dims_to_solver_cones
+
+        try:
+            maps = [inv for inv in self.inverse if isinstance(inv, InverseData)
+                    and isinstance(getattr(inv, "var_offsets", None), dict)
+                    and all(v.id in inv.var_offsets for v in self.problem.variables())]
+            indices, indptr, shape = self.pattern["P"]
+            cols = np.repeat(np.arange(shape[1]), np.diff(indptr))
+            upper = indices <= cols  # Clarabel takes the upper triangle of P
+            counts = np.bincount(cols[upper], minlength=shape[1])
+            self._fast = {
+                "cones": dims_to_solver_cones(self.data["dims"]),
+                "settings": self.chain.solver.parse_solver_opts(False, dict(settings)),
+                "status": self.chain.solver.STATUS_MAP,
+                "upper": upper,
+                "p_pattern": (indices[upper], np.concatenate([[0], np.cumsum(counts)]),
+                              shape),
+                "offsets": {v: (maps[-1].var_offsets[v.id], v.shape)
+                            for v in self.problem.variables()},
+                "key": repr(sorted(settings.items())),
+            }
+        except (AttributeError, IndexError, KeyError, TypeError, ValueError):
+            self._fast = False
+        return self._fast is not False
+
+    def solve_fast(self, vec, settings: dict) -> tuple[str, float, str, dict] | None:
+        """One Clarabel solve on the mapped data, without cvxpy's solve path.
+
+        Returns ``("optimal", value, reason, values)`` when Clarabel reports *solved*
+        (``values``: each variable's value, from Clarabel's x through the cone-stuffing
+        offsets;
+        ``value`` = Clarabel's primal objective + cvxpy's offset, as cvxpy reports it),
+        ``("infeasible", nan, reason, {})`` when it reports *primal infeasible*, and None for
+        any other status or settings not set up (the caller then runs every attempt
+        through cvxpy). Equality with ``problem.solve`` is tested.
+        """
+        import clarabel
+        import scipy.sparse as sp
+
+        if not self._fast_setup(settings) or self._fast["key"] != repr(sorted(settings.items())):
+            return None
+        f = self._fast
+        w = np.concatenate([[1.0], np.asarray(vec, float)])
+        p_idx, p_ptr, shape = f["p_pattern"]
+        p_mat = sp.csc_matrix((self.values["P"][f["upper"]] @ w, p_idx, p_ptr), shape=shape)
+        a_idx, a_ptr, a_shape = self.pattern["A"]
+        a_mat = sp.csc_matrix((self.values["A"] @ w, a_idx, a_ptr), shape=a_shape)
+        q, b = self.values["c"] @ w, self.values["b"] @ w
+        sol = clarabel.DefaultSolver(p_mat, q, a_mat, b, f["cones"], f["settings"]).solve()
+        status = f["status"].get(str(sol.status))
+        if status == cp.OPTIMAL:
+            x = np.asarray(sol.x)
+            values = {}
+            for var, (off, shp) in f["offsets"].items():
+                size = int(np.prod(shp)) if shp else 1
+                val = x[off:off + size]
+                values[var] = val.reshape(shp, order="F") if shp else float(val[0])
+            return ("optimal", float(sol.obj_val) + float(self.offset @ w),
+                    "CLARABEL: optimal", values)
+        if status == cp.INFEASIBLE:
+            return "infeasible", float("nan"), "CLARABEL: infeasible", {}
+        return None
 
     def _data(self, vec):
         import scipy.sparse as sp

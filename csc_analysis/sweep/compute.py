@@ -192,20 +192,17 @@ def _lower_bound(problem, scenarios):
     :func:`~csc_analysis.bounds.bandwidth.least_loss_split`: the bound uses the least loss
     only, not the split's cone-program brackets)."""
     from ..bounds.bandwidth import least_loss_split
-    from ..bounds.lower_bound import p1_lower_bound, relaxation_program
+    from ..bounds.lower_bound import p1_lower_bound_values
 
-    out = np.empty(problem.n_instances)
-    program = None
+    splits = []
     for i, sc in enumerate(scenarios):
-        prob = problem.instance(i)
-        key = f"{prob.variant}|{_split_key(sc)}"
+        key = f"{problem.variant}|{_split_key(sc)}"
         if key not in _SPLITS:
             if len(_SPLITS) > 4096:
                 _SPLITS.clear()
-            _SPLITS[key] = least_loss_split(prob)
-        program = program or relaxation_program(prob)
-        out[i] = float(p1_lower_bound(prob, split=_SPLITS[key], program=program).value)
-    return out
+            _SPLITS[key] = least_loss_split(problem.instance(i))
+        splits.append(_SPLITS[key])
+    return p1_lower_bound_values(problem, splits)
 
 
 _MC = ("mc_cost", "mc_cost_se", "mc_final_distance", "mc_final_distance_se", "mc_loss",
