@@ -28,7 +28,13 @@ Kept part of the Theorem 4 constraint ``P1c`` at X = X^_0: with ``u_0 = v_0/(1-e
 
 using ``F_e >= E_0 = E[e_0'e_0]`` (every branch of ``Longeq_1``, both variants) and
 ``Tr[K'M'PMK] >= |P^{1/2}MKX|^2/|X|^2`` (M = B printed, B~ derived). Both fractions are
-quadratic-over-linear in (x_1, v_0, eps): jointly convex. So eps is kept as a *variable*
+quadratic-over-linear in (x_1, v_0, eps): jointly convex. The compiled program states it
+with ``x_1 = A~X + B~v_0`` substituted and ``|A~X|_P^2`` moved to the right, the same set:
+``2 v_0'B~'PA~X + (|B~v_0|_P^2 + (E_0/|X|^2)|P^{1/2}Mv_0|^2)/(1-eps) <= rho|X|_P^2 -
+|A~X|_P^2``; near the feasibility edge that room is ~1e-6 of ``|X|_P^2``, and in the
+unsubstituted form (two numbers of size ``|X|_P^2`` cancelling) Clarabel stopped "almost
+solved" on ~1 point in 6 of the default grid's feasible edge, where SCS took over at ~10x
+the time. So eps is kept as a *variable*
 in [eps_min, 1] -- which is what makes the relaxation valid for every design's own loss
 (in these variables the constraint need not be monotone in eps: for a fixed input the last
 term grows with eps while the first two may not, so fixing eps at eps_min would not be a
