@@ -588,13 +588,16 @@ def _analytic_loss_upper(a_t, b_t, rho):
         return 1.0, "eps <= 1"
     if analytic_rate_lower_bound(a_t, b_t, 0.0)[0] > rho:
         return 0.0, "analytic: uncontrollable eigenvalue |z|^2 > rho"
+    # the bound is nondecreasing in eps: a 32-way search, 12 rounds = 2^-60 (as 60
+    # bisection steps), one vectorised evaluation per round
     lo, hi = 0.0, 1.0
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        if analytic_rate_lower_bound(a_t, b_t, mid)[0] > rho:
-            hi = mid
-        else:
-            lo = mid
+    frac = np.linspace(0.0, 1.0, 33)
+    for _ in range(12):
+        xs = lo + (hi - lo) * frac
+        above = analytic_rate_lower_bounds(a_t, b_t, xs) > rho
+        above[0], above[-1] = False, True  # the known ends of the bracket
+        j = int(np.argmax(above))
+        lo, hi = float(xs[j - 1]), float(xs[j])
     return hi, analytic_rate_lower_bound(a_t, b_t, hi)[1]
 
 
