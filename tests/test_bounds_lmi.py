@@ -202,7 +202,7 @@ def test_elia_bound_in_closed_form_matches_an_mpmath_root():
         eps = np.array([1e-4, 0.01, 0.2, 0.7])
         got = analytic_rate_lower_bounds(a, b, eps)
         for e, g in zip(eps, got, strict=True):
-            f = lambda r, e=e: mpmath.log(e) + mpmath.fsum(  # noqa: E731
+            f = lambda r, e=e, sq=sq: mpmath.log(e) + mpmath.fsum(  # noqa: E731
                 mpmath.log(s) - mpmath.log(r) for s in sq if s > r)
             lo, hi = mpmath.mpf(1e-30), max(sq)
             for _ in range(200):

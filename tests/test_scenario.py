@@ -194,7 +194,8 @@ def test_with_overrides_equals_a_rebuild_from_the_toml_layout():
 
     base = table2()
     over = {"control.rho": 0.9991, "sensing.bits": 5, "network.d_max_s": 0.07,
-            "uplink.snr_db": 25.0, "plant.sample_time_s": 0.02, "de.population": 12, "simulation.seed": 3}
+            "uplink.snr_db": 25.0, "plant.sample_time_s": 0.02, "de.population": 12,
+            "simulation.seed": 3}
     data = base.to_dict()
     for key, value in over.items():
         sec, _, fld = key.partition(".")
