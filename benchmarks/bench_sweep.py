@@ -106,10 +106,14 @@ def _timed(owner, name: str, acc: dict, label: str):
     return fn
 
 
-def bench_perpoint(chunks: list[int] | None) -> None:
+def bench_perpoint(chunks: list[int] | None, passes: int = 1) -> None:
     """Chunks of the default report grid (all of them when ``chunks`` is None), with the
     time of each chunk split into DE, the least-loss split, the relaxation re-solve and the
-    rest (evaluation, brackets, Theorem 4 scan, Monte Carlo off, storage not included)."""
+    rest (evaluation, brackets, Theorem 4 scan, Monte Carlo off, storage not included).
+    ``passes`` > 1 runs the same chunks again in the same process: from the second pass on
+    every per-process cache (loss table, tolerable losses per rho, least-loss splits per
+    scenario up to rho) is warm, so that pass times the work that scales with the points
+    alone."""
     from csc_analysis.bounds import lower_bound as lb_mod
     from csc_analysis.scenario import table2
     from csc_analysis.sweep import compute
@@ -132,6 +136,13 @@ def bench_perpoint(chunks: list[int] | None) -> None:
     _timed(compute, "_theorem4", acc, "Theorem 4")
     _timed(compute.P1Problem, "from_scenarios", acc, "problem")
     _timed(compute, "evaluate_designs", acc, "evaluation")
+    for pass_no in range(1, passes + 1):
+        if passes > 1:
+            print(f" pass {pass_no} of {passes}")
+        _perpoint_pass(grid, all_chunks, chunks, acc)
+
+
+def _perpoint_pass(grid, all_chunks, chunks, acc) -> None:
     total, n_total, sums, warm, n_warm = 0.0, 0, {}, {}, 0
     for i in chunks:
         pts = all_chunks[i]
@@ -235,6 +246,9 @@ def main() -> None:
     p.add_argument("--chunks", default="0,1,20,40,62",
                    help="perpoint: which chunks of the default report grid to time "
                    "('all': every chunk, in order, in one process)")
+    p.add_argument("--passes", type=int, default=1,
+                   help="perpoint: run the chunks this many times in one process (the "
+                   "second pass has every per-process cache warm)")
     p.add_argument("--scheduler", default=None,
                    help="scale100k: also run on this scheduler address")
     p.add_argument("--scheduler-workers", type=int, default=2,
@@ -251,7 +265,7 @@ def main() -> None:
             bench_report(out)
         if args.what == "perpoint":
             bench_perpoint(None if args.chunks == "all"
-                           else [int(c) for c in args.chunks.split(",")])
+                           else [int(c) for c in args.chunks.split(",")], args.passes)
         if args.what == "scale100k":
             bench_scale100k(out, args.chunk_size if args.chunk_size != 100 else 500,
                             [r for r in args.runs.split(",") if r.isdigit()], args.scheduler,
