@@ -267,6 +267,8 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
     nodes = int(mdl.getNNodes())
     scale2 = sm.data.scale**2
     dual = float(mdl.getDualbound()) if st != "infeasible" else np.inf
+    if st != "infeasible" and mdl.isInfinity(-dual):  # stopped before any bound: none
+        dual = -np.inf
     lower = dual * scale2 * (1 - LOWER_MARGIN) if np.isfinite(dual) else dual
     if st == "infeasible":
         return _result(INFEASIBLE, prob, t0, tol, loss, lower=np.inf, solver=solver,
