@@ -8,14 +8,17 @@ design's gain, the certified best mean-square rate over all linear gains at that
 the largest loss tolerable at rate rho (LMIs, bisected once per plant on a loss grid and
 bracketed per point: :mod:`csc_analysis.bounds.loss_table`), the lower bound on P1 (one
 compiled relaxation per plant, one least-loss split per scenario up to rho) and the DE's
-certified gap, and optionally a short Monte-Carlo summary. Every variable carries its units and its
-``kind`` (``exact``, ``bound`` or ``estimate``) in :data:`VARIABLES`.
+certified gap, optionally SCIP's certified bracket on J* (``sweep.certify``:
+:func:`_certified_bound`), and optionally a short Monte-Carlo summary. Every variable
+carries its units and its ``kind`` (``exact``, ``bound`` or ``estimate``) in
+:data:`VARIABLES`.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 import xarray as xr
@@ -61,6 +64,25 @@ VARIABLES: dict[str, tuple[str, str, str]] = {
     "lower_bound": ("1", "bound", "lower bound on J* of P1 (convex relaxation)"),
     "gap": ("1", "bound", "(J - lower bound) / J: an upper bound on the design's relative "
             "optimality gap (blank where the lower bound is +inf: P1 certified infeasible)"),
+    "certified_lower_bound": ("1", "bound", "SCIP's certified dual bound on J* of P1 at the "
+                              "point (bounds.global_opt.certify_p1, less 1e-9 relative; "
+                              "+inf where P1 is certified infeasible, NaN where the solver "
+                              "gave no bound: status error); only with sweep.certify"),
+    "certified_upper_bound": ("1", "bound", "cost J of the best design the certificate "
+                              "verified with evaluate_designs (an upper bound on J*; +inf "
+                              "where P1 is certified infeasible, NaN without a verified "
+                              "design); only with sweep.certify"),
+    "certified_gap": ("1", "bound", "the design's certified gap (J - certified lower bound) / "
+                      "J: an upper bound on its relative optimality gap (NaN where the design "
+                      "is infeasible or there is no finite certified lower bound)"),
+    "certified_status": ("1", "exact", "the certificate's status, an index into "
+                         "bounds.global_opt.STATUSES: 0 optimal (verified bracket within "
+                         "sweep.certify_gap), 1 infeasible (P1 certified infeasible), 2 "
+                         "time_limit (stopped on sweep.certify_time_limit_s: the bracket "
+                         "reached so far, still valid), 3 error (no bound: solver missing, "
+                         "crashed or untrusted)"),
+    "certify_seconds": ("s", "timing", "wall time of the point's certificate (bandwidth part, "
+                        "branch and bound, verification; not the design's DE)"),
     "de_generations": ("1", "exact", "DE generations run"),
     "de_evaluations": ("1", "exact", "DE candidate evaluations"),
     "mc_cost": ("1", "estimate", "Monte-Carlo mean accumulated cost over the simulated steps"),
@@ -178,6 +200,42 @@ def _theorem4(problem, gain, loss, seeds):
     return scan.worst["derived"], scan.at_state["printed"]
 
 
+#: the variables of :func:`_certified_bound` (only with ``sweep.certify``)
+CERTIFY_VARIABLES = ("certified_lower_bound", "certified_upper_bound", "certified_gap",
+                     "certified_status", "certify_seconds")
+
+
+def _certified_bound(problem, grid, design, cost, loss, feasible) -> dict[str, np.ndarray]:
+    """SCIP's certified bracket on J* at each point of the chunk
+    (:func:`~csc_analysis.bounds.global_opt.certify_batch`, warm-started from the chunk's
+    designs where they are feasible; gap and time limit from the grid's options).
+
+    ``certified_lower_bound`` is the solver's dual bound where the status is optimal or
+    time_limit (a dual bound is valid whenever the search stops), +inf where P1 is
+    certified infeasible, and NaN on error (never a bound the solver did not prove); the
+    upper end is the cost of a design the certificate re-verified (NaN without one).
+    ``certified_gap`` is the chunk's design's gap (J - lower)/J, at feasible designs.
+    """
+    from ..bounds.global_opt import ERROR, INFEASIBLE, STATUSES, certify_batch
+
+    warm = [SimpleNamespace(gain=design.gain[i], packet_loss=float(loss[i]))
+            if feasible[i] else None for i in range(problem.n_instances)]
+    results = certify_batch(problem, gap=grid.options.certify_gap,
+                            time_limit_s=grid.options.certify_time_limit_s,
+                            warm_starts=warm, cross_check=False)
+    lower = np.array([np.nan if r.status == ERROR or r.lower == -np.inf else r.lower
+                      for r in results])
+    upper = np.array([r.upper if r.verified else (np.inf if r.status == INFEASIBLE else np.nan)
+                      for r in results])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        gap = np.where(feasible & np.isfinite(lower), (cost - lower) / cost, np.nan)
+    return {"certified_lower_bound": lower, "certified_upper_bound": upper,
+            "certified_gap": gap,
+            "certified_status": np.array([STATUSES.index(r.status) for r in results],
+                                         dtype=np.int8),
+            "certify_seconds": np.array([r.seconds for r in results])}
+
+
 def _split_key(sc) -> str:
     """The least-loss split does not depend on rho (P1c is not among its constraints):
     points that differ only in rho share it."""
@@ -290,6 +348,9 @@ def _compute_chunk(task: ChunkTask) -> xr.Dataset:
     with np.errstate(divide="ignore", invalid="ignore"):
         data["gap"] = np.where(np.isfinite(lb), (data["cost"] - lb) / data["cost"], np.nan)
     data.update(_monte_carlo(grid, scenarios, design, grid.point_seeds(pts, 1)))
+    if grid.options.certify:
+        data.update(_certified_bound(problem, grid, design, data["cost"], loss,
+                                     data["feasible"] > 0))
     data["compute_seconds"] = np.full(pts.size, (time.perf_counter() - t0) / pts.size)
     coords = {"point": pts}
     for name, vals in grid.coordinates(pts).items():

@@ -17,6 +17,9 @@ TOML layout::
     bounds = true                # certified LMI rates, lower bound and gap
     monte_carlo_trials = 0       # 0: no Monte-Carlo summary
     monte_carlo_steps = 200      # steps of T_d per Monte-Carlo trial
+    certify = false              # SCIP's certified bracket on J* (bounds.global_opt)
+    certify_gap = 1e-3           # relative gap at which a point's branch and bound stops
+    certify_time_limit_s = 5.0   # branch-and-bound time limit per point [s]
 
     [scenario]                   # optional: a file and/or overrides of the base
     file = "my_scenario.toml"
@@ -48,9 +51,16 @@ import numpy as np
 from ..errors import InvalidArgumentError, ScenarioError
 from ..optimize.p1 import OPTIMIZERS
 from ..scenario import Scenario, known_fields, load, preset, read_toml
-from ..validation import check_choice, check_nonnegative_int, check_positive_int
+from ..validation import (
+    check_choice,
+    check_in_range,
+    check_nonnegative_int,
+    check_positive,
+    check_positive_int,
+)
 
 Design = Literal["de", "lq_split"]
+_CERTIFY_FIELDS = ("certify", "certify_gap", "certify_time_limit_s")
 DESIGNS: tuple[str, ...] = ("de", "lq_split")
 
 #: fields whose change forbids sharing one batched P1 call (plant, weights, horizon, DE box
@@ -99,6 +109,9 @@ class SweepOptions:
     bounds: bool = True
     monte_carlo_trials: int = 0
     monte_carlo_steps: int = 200
+    certify: bool = False
+    certify_gap: float = 1e-3
+    certify_time_limit_s: float = 5.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "chunk_size", check_positive_int("sweep.chunk_size",
@@ -113,6 +126,27 @@ class SweepOptions:
                                                  self.monte_carlo_trials))
         object.__setattr__(self, "monte_carlo_steps",
                            check_positive_int("sweep.monte_carlo_steps", self.monte_carlo_steps))
+        if not isinstance(self.certify, bool | np.bool_):
+            raise InvalidArgumentError(f"sweep.certify must be true or false, got "
+                                       f"{self.certify!r}")
+        for name in ("certify_gap", "certify_time_limit_s"):
+            value = getattr(self, name)
+            if isinstance(value, bool | np.bool_) or not isinstance(value, int | float):
+                raise InvalidArgumentError(f"sweep.{name} must be a number, got {value!r}")
+        object.__setattr__(self, "certify_gap", float(check_in_range(
+            "sweep.certify_gap", self.certify_gap, 0.0, 1.0, low_open=True, high_open=True)))
+        object.__setattr__(self, "certify_time_limit_s", float(check_positive(
+            "sweep.certify_time_limit_s", self.certify_time_limit_s, "s")))
+
+    def identity(self) -> dict[str, Any]:
+        """The options that decide the results (a store's identity): every field, except
+        the certification's settings while ``certify`` is off (so grids written before
+        those options existed keep their fingerprint)."""
+        out = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        if not self.certify:
+            for k in _CERTIFY_FIELDS:
+                out.pop(k)
+        return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -184,8 +218,7 @@ class Grid:
         """Plain description (axes and options), the identity a store is checked against."""
         return {"axes": [{"name": a.name, "values": list(a.values), "scale": a.scale}
                          for a in self.axes],
-                "options": {k: getattr(self.options, k) for k in
-                            self.options.__dataclass_fields__}}
+                "options": self.options.identity()}
 
     def fingerprint(self) -> str:
         return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()

@@ -213,6 +213,11 @@ def assemble(path: Path, grid: Grid, meta: dict) -> xr.Dataset:
     if "binding" in ds:
         ds["binding"].attrs.update(flag_values=list(range(len(CONSTRAINTS))),
                                    flag_meanings=" ".join(CONSTRAINTS))
+    if "certified_status" in ds:
+        from ..bounds.global_opt import STATUSES
+
+        ds["certified_status"].attrs.update(flag_values=list(range(len(STATUSES))),
+                                            flag_meanings=" ".join(STATUSES))
     ds.attrs.update(
         title=f"csc_analysis sweep {grid.options.name!r}",
         package_version=meta.get("package_version", ""),

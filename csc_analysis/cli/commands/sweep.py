@@ -52,6 +52,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--design", default=None, help="'de' (default) or 'lq_split'")
     p.add_argument("--no-bounds", action="store_true", help="skip the LMI rates and the "
                    "lower bound")
+    p.add_argument("--certify", action="store_true", help="add SCIP's certified bracket on "
+                   "J* at every point (certified_lower_bound, ...; bounds.global_opt)")
+    p.add_argument("--certify-gap", type=float, default=None, metavar="G",
+                   help="relative gap of each point's certificate, in (0, 1) (default 1e-3)")
+    p.add_argument("--certify-time-limit", type=float, default=None, metavar="S",
+                   help="branch-and-bound time limit per point [s], > 0 (default 5)")
     p.add_argument("--mc-trials", type=int, default=None,
                    help="Monte-Carlo trials per point (0: none)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
@@ -87,6 +93,16 @@ def build_grid(args: argparse.Namespace):
         opts["bounds"] = False
     if args.mc_trials is not None:
         opts["monte_carlo_trials"] = args.mc_trials
+    if args.certify:
+        opts["certify"] = True
+    for key, flag, value in (("certify_gap", "--certify-gap", args.certify_gap),
+                             ("certify_time_limit_s", "--certify-time-limit",
+                              args.certify_time_limit)):
+        if value is not None:
+            if not opts.get("certify", False):
+                raise ScenarioError(f"{flag} needs --certify (or certify = true in the "
+                                    f"grid file)")
+            opts[key] = value
     return make_grid(axes, base, opts)
 
 
