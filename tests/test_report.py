@@ -24,7 +24,10 @@ from csc_analysis.sweep import open_sweep
 GRIDS = ReportGrids(main={"control.rho": [0.99, 0.999], "network.d_max_s": [0.08, 0.1],
                           "sensing.bits": [5, 6]},
                     extra={"bandwidth_snr": {"network.total_bandwidth_hz": [1e6, 1.5e6],
-                                             "uplink.snr_db": [25.0, 30.0]}})
+                                             "uplink.snr_db": [25.0, 30.0]}},
+                    # the certified sub-grid: rho = 0.99 certified infeasible, 0.999 optimal
+                    certified={"control.rho": [0.99, 0.999], "network.d_max_s": [0.1],
+                               "sensing.bits": [5, 6]})
 
 
 @pytest.fixture(scope="module")
@@ -259,3 +262,70 @@ def test_a_sections_own_headlines_come_with_their_anchors_and_priority():
     got = [(h.text, h.evidence) for h in headlines(secs)]
     assert got == [("The maps show 3 cells.", "maps"), ("Table II has 3 states.", "scenario"),
                    ("Own headline 7.", "hooked-table")]
+
+
+def test_certified_subgrid_bracket_and_the_gap_maps_marks(report):
+    """The certified sub-grid: ordered, verified brackets below every DE cost, statuses as
+    the point is (rho = 0.99 lies below Theorem 4's floor), its reading and table on the
+    page; the gap map marks exactly the sub-grid's certified cells (plotted marker data
+    against the certified store, cell by cell), with a legend entry per kind of mark."""
+    from csc_analysis.report.certified_grid import certified_marks
+    from csc_analysis.report.maps import MARKS, UNMARKED, MapSpec, heatmap, marked_cells
+
+    out = report.path.parent
+    sec = next(s for s in report.sections if s.id == "certify")
+    sub = sec.data["subgrid"]
+    rec = json.loads((out / "certified_subgrid.json").read_text())["points"]
+    assert len(rec) == sub["points"] == 4
+    for r in rec:
+        if r["coords"]["control.rho"] == 0.99:
+            assert r["status"] == "infeasible" and r["de_cost"] is None
+            continue
+        assert r["status"] == "optimal" and r["lower"] <= r["upper"] * (1 + 1e-12)
+        assert (r["upper"] - r["lower"]) / r["upper"] <= sub["gap"] == 1e-3
+        assert r["lower"] <= r["de_cost"]
+        assert r["de_gap"] == pytest.approx((r["de_cost"] - r["lower"]) / r["de_cost"])
+        assert r["convex_gap"] >= r["de_gap"]  # never looser than the convex bound
+    worst = max(r["de_gap"] for r in rec if r["de_gap"] is not None)
+    assert f"at most {worst:.2e}" in sub["reading"] and sub["reading"] in sec.findings
+    page = report.path.read_text()
+    assert "<details id='certify-subgrid-table'>" in page and "fig-certified_subgrid" in page
+    summary = json.loads((out / "report.json").read_text())
+    assert summary["sweeps"]["certified"]["points"] == 4
+
+    main, cert = open_sweep(out / "sweeps" / "main"), open_sweep(out / "sweeps" / "certified")
+    ds = main.assign(certified_mark=certified_marks(main, cert))
+    fig = heatmap(ds, MapSpec("gap", "network.d_max_s", "control.rho", "sensing.bits",
+                              marks="certified_mark"))
+    rhos, dmaxs = list(main["control.rho"].values), list(main["network.d_max_s"].values)
+    for status in ("optimal", "infeasible"):
+        want = [sorted((float(dmaxs.index(r["coords"]["network.d_max_s"])),
+                        float(rhos.index(r["coords"]["control.rho"])))
+                       for r in rec if r["status"] == status
+                       and r["coords"]["sensing.bits"] == b)
+                for b in main["sensing.bits"].values]
+        assert marked_cells(fig, status) == want, status
+        assert any(want)
+    labels = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
+    assert MARKS[0][4] in labels and MARKS[1][4] in labels and UNMARKED in labels
+    gap_fig = next(f for s in report.sections for f in s.figures
+                   if f.path.endswith("gap_rho_dmax.png"))
+    assert "Of the 8 cells, 2 certified by the global solver" in gap_fig.reading
+    assert "2 certified infeasible; the other 4 rest on the convex bound only" in \
+        gap_fig.reading
+    assert UNMARKED in gap_fig.caption
+
+
+def test_certified_subgrid_axes_of_the_default_grids():
+    """Every 4th rho and D_c,max counted back from the last (so the corner at the largest
+    rho and D_c,max is in), every r: 5 x 5 x 5 of the full 20 x 20 x 5 grid."""
+    from csc_analysis.report.build import default_grids
+    from csc_analysis.report.certified_grid import subgrid_axes
+
+    full = default_grids(False).main
+    sub = subgrid_axes(full)
+    assert [len(v) for v in sub.values()] == [5, 5, 5]
+    for name in ("control.rho", "network.d_max_s"):
+        assert sub[name] == [full[name][k] for k in (3, 7, 11, 15, 19)]
+    assert sub["sensing.bits"] == full["sensing.bits"]
+    assert [len(v) for v in subgrid_axes(default_grids(True).main).values()] == [1, 1, 3]

@@ -23,6 +23,7 @@ from ..jsonutil import to_jsonable
 from ..scenario import Scenario, preset
 from ..sweep import make_grid, run_sweep
 from ..sweep.compute import ChunkTask, compute_chunk
+from .certified_grid import subgrid_axes, subgrid_options
 from .certify import certification_section
 from .fleet import fleet_section
 from .html import Section, render
@@ -33,10 +34,15 @@ from .summary import headlines
 
 @dataclass(frozen=True)
 class ReportGrids:
-    """The report's sweeps: the main (rho, D_c,max, r) grid and the other pairs."""
+    """The report's sweeps: the main (rho, D_c,max, r) grid, the other pairs, and the
+    certified sub-grid (``certified``: its axes; None: every 4th rho and D_c,max of the
+    main grid and every r, :func:`~.certified_grid.subgrid_axes`; ``certify_subgrid``
+    False: none)."""
 
     main: dict
     extra: dict[str, dict] = field(default_factory=dict)
+    certified: dict | None = None
+    certify_subgrid: bool = True
 
 
 def default_grids(fast: bool) -> ReportGrids:
@@ -71,6 +77,7 @@ class ReportContext:
     workers: int | None
     scheduler: str | None
     main: object  # the main sweep's xarray Dataset
+    certified: object = None  # the certified sub-grid's Dataset (None: not run)
 
 
 #: an extra section: called with the :class:`ReportContext`, returns a Section
@@ -80,7 +87,8 @@ SectionBuilder = Callable[[ReportContext], Section]
 def certification(ctx: ReportContext) -> Section:
     """The certified global optimum of P1 at the headline points (:mod:`.certify`)."""
     with phase("certification (SCIP)", ctx.progress):
-        return certification_section(ctx.scenario, ctx.out, ctx.fast, ctx.progress)
+        return certification_section(ctx.scenario, ctx.out, ctx.fast, ctx.progress,
+                                     certified=ctx.certified, main=ctx.main)
 
 
 def fleet(ctx: ReportContext) -> Section:
@@ -156,6 +164,11 @@ def build_report(out: str | Path, *, scenario: Scenario | None = None, fast: boo
         r = run_sweep(make_grid(axes, sc, {"name": f"report-{name}", "chunk_size": 32}),
                       out / "sweeps" / name, **kw)
         extra.append((name, r.dataset))
+    cert = None
+    if grids.certify_subgrid:  # SCIP at every point of a sub-grid, same runner/executor
+        axes = grids.certified if grids.certified is not None else subgrid_axes(grids.main)
+        cert = run_sweep(make_grid(axes, sc, subgrid_options(fast)),
+                         out / "sweeps" / "certified", **kw)
     with phase("base point", progress):
         base_grid = make_grid({"control.rho": [sc.control.rho]}, sc)
         base_point = compute_chunk(ChunkTask(base_grid, 0, np.array([0])))
@@ -165,10 +178,12 @@ def build_report(out: str | Path, *, scenario: Scenario | None = None, fast: boo
     with phase("errata derivations", progress):
         errata_sec = errata_section()
     reproduction_sec = reproduction_section(sc, out, fast, progress)
-    maps_sec = maps_section(main.dataset, extra, sc, out, th, progress=progress)
+    maps_sec = maps_section(main.dataset, extra, sc, out, th, progress=progress,
+                            certified=None if cert is None else cert.dataset)
     with phase("bounds against DE", progress):
         bounds_sec = bounds_section(main.dataset, out)
-    ctx = ReportContext(out, sc, fast, progress, workers, scheduler, main.dataset)
+    ctx = ReportContext(out, sc, fast, progress, workers, scheduler, main.dataset,
+                        None if cert is None else cert.dataset)
     added = [builder(ctx) for builder in extra_sections]
     with phase("queue-model check", progress):
         queue_sec = queue_section(sc, fast)
@@ -185,7 +200,10 @@ def build_report(out: str | Path, *, scenario: Scenario | None = None, fast: boo
                "summary": [{"text": h.text, "evidence": f"#{h.evidence}"} for h in heads],
                "sweeps": {"main": {"points": main.dataset.attrs["n_points"],
                                    "seconds": main.seconds, "executor": main.executor}}
-               | {n: {"points": int(d.attrs["n_points"])} for n, d in extra},
+               | {n: {"points": int(d.attrs["n_points"])} for n, d in extra}
+               | ({} if cert is None else {"certified": {
+                   "points": cert.dataset.attrs["n_points"], "seconds": cert.seconds,
+                   "executor": cert.executor}}),
                "sections": [{"id": s.id, "title": s.title, "available": s.available,
                              "missing": s.missing, "findings": list(s.findings),
                              "figures": [f.path for f in s.figures],

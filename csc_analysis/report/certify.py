@@ -5,7 +5,9 @@ tightest relative to rho (rho = 0.995, r = 4 at the base D_c,max; the issue's ex
 Each gets the DE design (warm start), the bracket [lower, upper] of
 :func:`~csc_analysis.bounds.global_opt.certify_p1` with a time limit (full mode 25 s per
 point, fast mode 4 s), the DE design's certified gap beside the convex bound's, and what
-was verified.
+was verified. Besides the headline points, the section shows the certified sub-grid of
+:mod:`.certified_grid` (a second small sweep with the certificate at every point) when the
+report ran it: its reading, a figure and the folded table of every point's bracket.
 """
 
 from __future__ import annotations
@@ -67,8 +69,12 @@ def certify_point(sc: Scenario, time_limit_s: float) -> dict:
             "time_limit_s": time_limit_s}
 
 
-def certification_section(sc: Scenario, out: Path, fast: bool, progress: bool) -> Section:
-    """The section (module docstring); writes ``certify.json`` into ``out``."""
+def certification_section(sc: Scenario, out: Path, fast: bool, progress: bool,
+                          certified=None, main=None) -> Section:
+    """The section (module docstring); writes ``certify.json`` into ``out``.
+
+    ``certified``: the certified sub-grid's Dataset (:mod:`.certified_grid`), or None;
+    ``main``: the main sweep (for the convex bound's gap at the sub-grid's cells)."""
     t0 = time.perf_counter()
     limit = TIME_LIMIT_FAST_S if fast else TIME_LIMIT_FULL_S
     results = []
@@ -99,6 +105,12 @@ def certification_section(sc: Scenario, out: Path, fast: bool, progress: bool) -
              f"{esc(limit)} s per point ({'fast' if fast else 'full'} mode). "
              f"Solver: {esc(results[0][1]['solver'])}.</p>")
     findings = []
+    figures = ()
+    heads = []
+    sub = None
+    if certified is not None and int(certified["done"].sum()):
+        sub_body, figures, sub = _subgrid(certified, main, out)
+        body += sub_body
     for label, r in results:
         if r["status"] == INFEASIBLE:
             findings.append(f"At the {label} point P1 is certified infeasible ({r['reason']}).")
@@ -116,6 +128,77 @@ def certification_section(sc: Scenario, out: Path, fast: bool, progress: bool) -
         if r["below_convex_bound"]:
             findings.append(f"Flag: at the {label} point the solver's bound is below the "
                             "convex bound.")
+    if findings:
+        from .summary import _first_sentence
+
+        heads.append((_first_sentence(findings[0]), "certify"))
+    if sub is not None:
+        findings.append(sub["reading"])
+        if sub["feasible_designs"]:
+            heads.append((f"On the certified sub-grid ({sub['points']} points) the DE "
+                          f"design's certified gap is at most {sub['worst_de_gap']:.2e} at "
+                          f"every feasible point ({sub['counts']['optimal']} certified "
+                          f"optimal, {sub['counts']['time_limit']} on the time limit).",
+                          "fig-certified_subgrid"))
+    data = {label: r for label, r in results}
+    if heads:
+        data["headlines"] = heads
+    if sub is not None:
+        data["subgrid"] = sub
     return Section("certify", "Certified global optimum of P1", findings=tuple(findings),
-                   body=body, seconds=time.perf_counter() - t0,
-                   data={label: r for label, r in results})
+                   body=body, figures=figures, seconds=time.perf_counter() - t0, data=data)
+
+
+def _subgrid(certified, main, out: Path):
+    """The sub-grid's part of the section: (HTML body, figures, summary with reading)."""
+    from .certified_grid import (
+        subgrid_figure,
+        subgrid_reading,
+        subgrid_records,
+        subgrid_summary,
+    )
+    from .html import Figure
+
+    records = subgrid_records(certified, main)
+    opts = json.loads(certified.attrs["grid"])["options"]
+    summary = subgrid_summary(records)
+    summary["reading"] = subgrid_reading(summary, opts["certify_gap"])
+    summary["gap"], summary["time_limit_s"] = opts["certify_gap"], opts["certify_time_limit_s"]
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    subgrid_figure(records, out / "figures" / "certified_subgrid.png",
+                   opts["certify_time_limit_s"])
+    (out / "certified_subgrid.json").write_text(json.dumps(to_jsonable(
+        {"summary": summary, "points": records}), indent=2))
+    fig = Figure("figures/certified_subgrid.png",
+                 "The certified sub-grid, one marker per point (C order over rho, D_c,max, "
+                 "r). Left: the DE design's certified gap (J - lower)/J (a bound on its "
+                 "optimality gap), the certified bracket's own gap (upper - lower)/upper, "
+                 "and the convex bound's gap (J - LB)/J of the same design (bounds; points "
+                 "without a feasible DE design are left out; a gap of 0 is drawn at 1e-12). "
+                 "Right: the certificate's wall time per point (timing) by status.",
+                 summary["reading"])
+    short = {"control.rho": "rho", "network.d_max_s": "D_c,max [s]", "sensing.bits": "r [bit]"}
+    dims = list(records[0]["coords"]) if records else []
+    rows = [[*(f"{r['coords'][d]:g}" for d in dims), r["status"], _num(r["lower"]),
+             _num(r["upper"]), _num(r["bracket_gap"], "{:.2e}"), _num(r["de_cost"]),
+             _num(r["de_gap"], "{:.2e}"), _num(r["convex_gap"], "{:.1%}"),
+             f"{r['seconds']:.2f}"] for r in records]
+    body = (f"<h3>Certified sub-grid</h3><p>A second sweep over a "
+            f"{esc(_sizes_text(certified))} sub-grid of the main grid, each point certified by "
+            f"SCIP to a relative gap of {esc(opts['certify_gap'])} with a branch-and-bound "
+            f"time limit of {esc(opts['certify_time_limit_s'])} s, warm-started from its own "
+            f"DE design (the sub-grid's point seeds). The lower bound does not depend on the "
+            f"design: the gap map marks these cells. {esc(summary['reading'])}</p>"
+            f"<details id='certify-subgrid-table'><summary>every sub-grid point "
+            f"({len(records)})</summary>"
+            + table([*(short.get(d, d) for d in dims), "status", "lower bound",
+                     "upper bound (verified)", "bracket gap", "J of DE",
+                     "DE gap (certified)", "DE gap (convex bound)", "seconds"], rows)
+            + "</details>")
+    return body, (fig,), summary
+
+
+def _sizes_text(certified) -> str:
+    dims = certified["done"].dims
+    return (" x ".join(str(certified.sizes[d]) for d in dims) + " ("
+            + ", ".join(str(d) for d in dims) + f"; {int(certified['done'].sum())} points)")

@@ -13,6 +13,11 @@ at a glance. The report and the notebooks draw with these functions only.
   1, loss 0.5, gap 1 %), in the legend.
 * Colour-blind-safe colours: ``cividis`` (sequential) and the Okabe-Ito palette
   (categorical).
+* Optional **marks** (``MapSpec.marks``, a variable of status codes of
+  :data:`csc_analysis.bounds.global_opt.STATUSES` on the same grid, NaN where not run):
+  cells the global solver certified get a marker (:data:`MARKS`, told apart by shape,
+  with a legend entry each, and "unmarked: convex bound only"); the gap map uses it for
+  the certified sub-grid.
 
 :func:`caption` says whether the quantity is exact, a bound or an estimate (the ``kind``
 attribute the sweep wrote); :func:`reading` is a one-sentence reading computed from the
@@ -64,6 +69,18 @@ SEQUENTIAL = "cividis"
 MASK_FACE, MASK_EDGE, MASK_HATCH = "#bdbdbd", "#636363", "///"
 NO_FEASIBLE = "no feasible design"
 
+#: status code (index into bounds.global_opt.STATUSES) -> (marker, face, edge, gid, label)
+MARKS = {
+    0: ("o", "white", "black", "mark-optimal",
+        "certified by the global solver (SCIP: bracket within its gap)"),
+    2: ("^", "white", "black", "mark-time_limit",
+        "global solver stopped on its time limit (valid bracket, gap not reached)"),
+    1: ("X", "black", "white", "mark-infeasible", "P1 certified infeasible (global solver)"),
+}
+#: how the captions name the markers of MARKS
+MARKER_NAMES = {"o": "white circle", "^": "white triangle", "X": "black cross"}
+UNMARKED = "unmarked cells: convex bound only"
+
 
 @dataclass(frozen=True)
 class MapSpec:
@@ -83,6 +100,7 @@ class MapSpec:
     title: str = ""
     shared_scale: bool = True
     mask_infeasible: bool = True
+    marks: str | None = None
 
     @property
     def level(self) -> float | None:
@@ -93,13 +111,15 @@ class MapSpec:
 @dataclass(frozen=True)
 class Panel:
     """What one panel plots: ``values`` a masked array (y, x), masked where ``infeasible``
-    (and, when ``mask_infeasible`` is off, nowhere but NaN cells)."""
+    (and, when ``mask_infeasible`` is off, nowhere but NaN cells); ``marks`` the status
+    codes of :attr:`MapSpec.marks` (y, x), NaN where the global solver did not run."""
 
     facet_value: float | None
     values: np.ma.MaskedArray
     infeasible: np.ndarray
     x_values: np.ndarray
     y_values: np.ndarray
+    marks: np.ndarray | None = None
 
 
 def _pyplot():
@@ -145,6 +165,8 @@ def _sub(ds: xr.Dataset, spec: MapSpec):
                                        f"dimensions: {', '.join(map(str, ds.dims))}")
     if spec.variable not in ds:
         raise InvalidArgumentError(f"map variable {spec.variable!r} is not in the sweep")
+    if spec.marks is not None and spec.marks not in ds:
+        raise InvalidArgumentError(f"map marks {spec.marks!r} are not in the sweep")
     keep = {spec.x, spec.y} | ({spec.facet} if spec.facet else set())
     extra = {d: ds.sizes[d] // 2 for d in ds[spec.variable].dims if d not in keep}
     sub = ds.isel(extra) if extra else ds
@@ -167,8 +189,10 @@ def panels(ds: xr.Dataset, spec: MapSpec) -> tuple[list[Panel], dict[str, float]
             feas = np.where(p["done"].transpose(spec.y, spec.x).values, feas, np.nan)
         infeasible = feas < 0.5
         mask = ~np.isfinite(z) | (infeasible if spec.mask_infeasible else False)
+        marks = (None if spec.marks is None else
+                 p[spec.marks].transpose(spec.y, spec.x).values.astype(float))
         out.append(Panel(None if fv is None else float(fv), np.ma.masked_array(z, mask=mask),
-                         infeasible, p[spec.x].values, p[spec.y].values))
+                         infeasible, p[spec.x].values, p[spec.y].values, marks))
     return out, fixed
 
 
@@ -208,6 +232,49 @@ def _mask_cells(ax, infeasible: np.ndarray) -> None:
                                       hatch=MASK_HATCH, linewidth=0.0, zorder=2))
 
 
+def _draw_marks(ax, marks: np.ndarray | None) -> set[int]:
+    """One scatter per status code of :data:`MARKS` (gid ``mark-<status>``) at the cells
+    holding it; returns the codes drawn."""
+    if marks is None:
+        return set()
+    drawn = set()
+    for code, (marker, face, edge, gid, _) in MARKS.items():
+        yy, xx = np.nonzero(marks == code)
+        if xx.size:
+            ax.scatter(xx, yy, marker=marker, s=22, facecolors=face, edgecolors=edge,
+                       linewidths=0.8, zorder=4, gid=gid)
+            drawn.add(code)
+    return drawn
+
+
+def marked_cells(fig, status: str) -> list[list[tuple[float, float]]]:
+    """Per panel of a :func:`heatmap` figure, the (x, y) cell indices of the markers drawn
+    for ``status`` (a name of bounds.global_opt.STATUSES), as plotted."""
+    gid = f"mark-{status}"
+    out = []
+    for ax in fig.axes:
+        if not ax.images:  # colour bars
+            continue
+        pts = [tuple(map(float, xy)) for c in ax.collections if c.get_gid() == gid
+               for xy in c.get_offsets()]
+        out.append(sorted(pts))
+    return out
+
+
+def marks_text(ds: xr.Dataset, spec: MapSpec) -> str:
+    """What the marks say, counted from the plotted panels ('' without marks)."""
+    if spec.marks is None:
+        return ""
+    pans, _ = panels(ds, spec)
+    counts = {code: sum(int(np.sum(p.marks == code)) for p in pans) for code in MARKS}
+    n_cells = sum(p.infeasible.size for p in pans)
+    parts = [f"{counts[0]} certified by the global solver",
+             f"{counts[2]} with a global-solver bracket stopped on the time limit",
+             f"{counts[1]} certified infeasible"]
+    return (f"Of the {n_cells} cells, {', '.join(parts)}; the other "
+            f"{n_cells - sum(counts.values())} rest on the convex bound only")
+
+
 def heatmap(ds: xr.Dataset, spec: MapSpec, out: str | Path | None = None):
     """Draw one map (a figure with one panel per facet value); save it when ``out`` is
     given. Dimensions other than x, y and facet are fixed at their middle value (stated in
@@ -229,6 +296,7 @@ def heatmap(ds: xr.Dataset, spec: MapSpec, out: str | Path | None = None):
     cmap.set_bad("white")
     level = spec.level
     contour_drawn = any_nan = any_masked = False
+    marks_drawn: set[int] = set()
     im = None
     for k, p in enumerate(pans):
         ax = axes[k // cols][k % cols]
@@ -253,6 +321,7 @@ def heatmap(ds: xr.Dataset, spec: MapSpec, out: str | Path | None = None):
         if spec.mask_infeasible or binding:
             _mask_cells(ax, p.infeasible)
             any_masked |= bool(p.infeasible.any())
+        marks_drawn |= _draw_marks(ax, p.marks)
         _ticks(ax, p.x_values, p.y_values, spec.x, spec.y)
         if spec.facet:
             ax.set_title(f"{_label(spec.facet).split(' [')[0]} = {p.facet_value:g}", fontsize=9)
@@ -270,6 +339,11 @@ def heatmap(ds: xr.Dataset, spec: MapSpec, out: str | Path | None = None):
     if contour_drawn:
         name = VARIABLE_LABELS.get(spec.variable, spec.variable).split(" [")[0]
         handles.append(Line2D([], [], color="k", lw=1.4, label=f"contour: {name} = {level:g}"))
+    if spec.marks is not None:
+        handles += [Line2D([], [], ls="", marker=MARKS[c][0], markerfacecolor=MARKS[c][1],
+                           markeredgecolor=MARKS[c][2], color=MARKS[c][2], label=MARKS[c][4])
+                    for c in sorted(marks_drawn)]
+        handles.append(Line2D([], [], ls="", label=UNMARKED))
     if binding:
         used = sorted({int(c) for p in pans for c in p.values.compressed()})
         handles = [Patch(color=OKABE_ITO[c], label=f"{CONSTRAINTS[c]} "

@@ -12,14 +12,39 @@ from ..model.convergence import gain_independent_rate_floor
 from ..model.design import CONSTRAINTS
 from ..scenario import Scenario
 from .html import Figure, Section, table
-from .maps import AXIS_LABELS, MapSpec, caption, heatmap, reading
+from .maps import (
+    AXIS_LABELS,
+    MARKER_NAMES,
+    MARKS,
+    UNMARKED,
+    MapSpec,
+    caption,
+    heatmap,
+    marks_text,
+    reading,
+)
 
 
 def _fig(ds, spec: MapSpec, out: Path, name: str) -> Figure:
     path = out / "figures" / f"{name}.png"
     heatmap(ds, spec, path)
-    return Figure(f"figures/{name}.png", caption(ds, spec.variable, spec.threshold),
-                  reading(ds, spec))
+    text, read = caption(ds, spec.variable, spec.threshold), reading(ds, spec)
+    if spec.marks is not None:
+        text += (" Markers: the certified sub-grid (global solver, SCIP; its lower bound "
+                 "holds for any design at the cell): " + "; ".join(
+                     f"{MARKER_NAMES[m[0]]} = {m[4]}" for m in MARKS.values())
+                 + f"; {UNMARKED}.")
+        read = read.rstrip(".") + ". " + marks_text(ds, spec)
+        if "main_design_certified_gap" in ds:
+            g = ds["main_design_certified_gap"].values
+            c = ds["gap"].values
+            ok = np.isfinite(g)
+            if ok.any():
+                read += (f"; at the certified cells with a feasible design this map's DE "
+                         f"design is within {np.max(g[ok]):.2e} of J* (certified), where the "
+                         f"convex bound gives {np.min(c[ok]):.1%} to {np.max(c[ok]):.1%}")
+        read += "."
+    return Figure(f"figures/{name}.png", text, read)
 
 
 def _share(mask) -> str:
@@ -28,9 +53,11 @@ def _share(mask) -> str:
 
 
 def maps_section(main: xr.Dataset, extra: list[tuple[str, xr.Dataset]], sc: Scenario,
-                 out: Path, thresholds: dict[str, float], *, progress: bool = False) -> Section:
+                 out: Path, thresholds: dict[str, float], *, progress: bool = False,
+                 certified: xr.Dataset | None = None) -> Section:
     """Heatmaps over (rho, D_c,max) for each r, and over the other pairs of ``extra``; a
-    progress bar ("maps: figures") on stderr while they are drawn."""
+    progress bar ("maps: figures") on stderr while they are drawn. ``certified``: the
+    certified sub-grid (:mod:`.certified_grid`), marked on the gap map."""
     import sys
 
     from tqdm.auto import tqdm
@@ -53,9 +80,17 @@ def maps_section(main: xr.Dataset, extra: list[tuple[str, xr.Dataset]], sc: Scen
                        "bound / exact mean-square rate"), "conservatism_rho_dmax"),
     ]
     if np.isfinite(main["gap"].values).any():
-        jobs.append((main, MapSpec("gap", dmax, rho, bits, threshold=thresholds["gap"],
-                                   title="Certified DE gap (J - lower bound)/J"),
-                     "gap_rho_dmax"))
+        gap_ds, marks = main, None
+        if certified is not None and "certified_status" in certified:
+            from .certified_grid import certified_marks, main_design_gap
+
+            gap_ds = main.assign(certified_mark=certified_marks(main, certified),
+                                 main_design_certified_gap=(main["cost"].dims,
+                                                            main_design_gap(main, certified)))
+            marks = "certified_mark"
+        jobs.append((gap_ds, MapSpec("gap", dmax, rho, bits, threshold=thresholds["gap"],
+                                     title="Certified DE gap (J - convex lower bound)/J",
+                                     marks=marks), "gap_rho_dmax"))
     for name, ds in extra:
         x, y = ds["done"].dims[:2]
         jobs += [
