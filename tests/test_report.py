@@ -288,6 +288,8 @@ def test_certified_subgrid_bracket_and_the_gap_maps_marks(report):
         assert r["convex_gap"] >= r["de_gap"]  # never looser than the convex bound
     worst = max(r["de_gap"] for r in rec if r["de_gap"] is not None)
     assert f"at most {worst:.2e}" in sub["reading"] and sub["reading"] in sec.findings
+    assert any(f"at most {worst:.2e} at every feasible point" in h.text
+               for h in report.headlines)  # the summary's headline carries the worst gap
     page = report.path.read_text()
     assert "<details id='certify-subgrid-table'>" in page and "fig-certified_subgrid" in page
     summary = json.loads((out / "report.json").read_text())

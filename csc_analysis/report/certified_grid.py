@@ -156,12 +156,12 @@ def subgrid_reading(summary: dict, gap: float = SUBGRID_GAP) -> str:
 
 
 def subgrid_figure(records: list[dict], path: str | Path | None = None,
-                   time_limit_s: float | None = None):
+                   time_limit_s: float | None = None, gap: float | None = None):
     """Left: per point, the DE design's certified gap, the certified bracket's own gap and
     the convex bound's gap (log scale; points without a feasible design are left out).
     Right: the certificate's time per point by status. Points are grouped by the last axis
     (r), in C order within a group. Colours and markers: Okabe-Ito, told apart by shape
-    too."""
+    too. ``gap``: the requested gap, drawn as a dotted line."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -189,6 +189,8 @@ def subgrid_figure(records: list[dict], path: str | Path | None = None,
                      {"color": colour})
             ax.scatter(idx[ok], np.maximum(v[ok], floor), marker=marker, s=16, label=label,
                        zorder=3, **style)
+    if gap is not None:
+        ax.axhline(gap, color="k", lw=0.8, ls=":", label=f"requested gap {gap:g}")
     ax.set_yscale("log")
     ax.set_ylabel("relative gap [1]")
     ax.legend(fontsize=7)

@@ -128,18 +128,19 @@ def certification_section(sc: Scenario, out: Path, fast: bool, progress: bool,
         if r["below_convex_bound"]:
             findings.append(f"Flag: at the {label} point the solver's bound is below the "
                             "convex bound.")
-    if findings:
-        from .summary import _first_sentence
+    from .summary import _first_sentence
 
-        heads.append((_first_sentence(findings[0]), "certify"))
+    head = _first_sentence(findings[0]) if findings else ""
     if sub is not None:
         findings.append(sub["reading"])
-        if sub["feasible_designs"]:
-            heads.append((f"On the certified sub-grid ({sub['points']} points) the DE "
-                          f"design's certified gap is at most {sub['worst_de_gap']:.2e} at "
-                          f"every feasible point ({sub['counts']['optimal']} certified "
-                          f"optimal, {sub['counts']['time_limit']} on the time limit).",
-                          "fig-certified_subgrid"))
+        if sub["feasible_designs"]:  # one headline: the summary takes one per section first
+            head = (head.rstrip(".") + "; " if head else "") + (
+                f"on the certified sub-grid ({sub['points']} points) the DE design's "
+                f"certified gap is at most {sub['worst_de_gap']:.2e} at every feasible point "
+                f"({sub['counts']['optimal']} certified optimal, "
+                f"{sub['counts']['time_limit']} on the time limit).")
+    if head:
+        heads.append((head, "certify"))
     data = {label: r for label, r in results}
     if heads:
         data["headlines"] = heads
@@ -166,7 +167,7 @@ def _subgrid(certified, main, out: Path):
     summary["gap"], summary["time_limit_s"] = opts["certify_gap"], opts["certify_time_limit_s"]
     (out / "figures").mkdir(parents=True, exist_ok=True)
     subgrid_figure(records, out / "figures" / "certified_subgrid.png",
-                   opts["certify_time_limit_s"])
+                   opts["certify_time_limit_s"], opts["certify_gap"])
     (out / "certified_subgrid.json").write_text(json.dumps(to_jsonable(
         {"summary": summary, "points": records}), indent=2))
     fig = Figure("figures/certified_subgrid.png",
