@@ -1,6 +1,8 @@
 """``build_report``: the sensitivity report, the project's main job.
 
-Runs (or resumes) the report's sweeps in ``OUT/sweeps/``, the paper's reproduction in
+Runs (or resumes) the report's sweeps in ``OUT/sweeps/`` (the main grid, the other pairs,
+and the certified sub-grid of :mod:`.certified_grid` in ``OUT/sweeps/certified``, all
+through the same runner and executor), the paper's reproduction in
 ``OUT/reproduction/``, the errata derivations and the packet-level queue check, and writes
 ``OUT/index.html`` (with its images in ``OUT/figures/``) and ``OUT/report.json`` (every
 section's findings, availability and timing). Rerunning resumes the sweeps and the

@@ -71,15 +71,14 @@ NO_FEASIBLE = "no feasible design"
 
 #: status code (index into bounds.global_opt.STATUSES) -> (marker, face, edge, gid, label)
 MARKS = {
-    0: ("o", "white", "black", "mark-optimal",
-        "certified by the global solver (SCIP: bracket within its gap)"),
+    0: ("o", "white", "black", "mark-optimal", "certified optimal (global solver, SCIP)"),
     2: ("^", "white", "black", "mark-time_limit",
-        "global solver stopped on its time limit (valid bracket, gap not reached)"),
-    1: ("X", "black", "white", "mark-infeasible", "P1 certified infeasible (global solver)"),
+        "global solver: time limit (valid bracket, wider)"),
+    1: ("X", "black", "white", "mark-infeasible", "certified infeasible (global solver)"),
 }
 #: how the captions name the markers of MARKS
 MARKER_NAMES = {"o": "white circle", "^": "white triangle", "X": "black cross"}
-UNMARKED = "unmarked cells: convex bound only"
+UNMARKED = "unmarked: convex bound only"
 
 
 @dataclass(frozen=True)
@@ -241,7 +240,7 @@ def _draw_marks(ax, marks: np.ndarray | None) -> set[int]:
     for code, (marker, face, edge, gid, _) in MARKS.items():
         yy, xx = np.nonzero(marks == code)
         if xx.size:
-            ax.scatter(xx, yy, marker=marker, s=22, facecolors=face, edgecolors=edge,
+            ax.scatter(xx, yy, marker=marker, s=28, facecolors=face, edgecolors=edge,
                        linewidths=0.8, zorder=4, gid=gid)
             drawn.add(code)
     return drawn
@@ -349,7 +348,8 @@ def heatmap(ds: xr.Dataset, spec: MapSpec, out: str | Path | None = None):
         handles = [Patch(color=OKABE_ITO[c], label=f"{CONSTRAINTS[c]} "
                          f"({CONSTRAINT_LABELS[CONSTRAINTS[c]]})") for c in used] + handles
     if handles:
-        fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 4),
+        fig.legend(handles=handles, loc="outside lower center",
+                   ncol=min(len(handles), 3 if spec.marks is not None else 4),
                    fontsize=7, frameon=False)
     title = spec.title or spec.variable
     if fixed:

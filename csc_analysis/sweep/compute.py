@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from types import SimpleNamespace
 
 import numpy as np
 import xarray as xr
@@ -200,42 +199,6 @@ def _theorem4(problem, gain, loss, seeds):
     return scan.worst["derived"], scan.at_state["printed"]
 
 
-#: the variables of :func:`_certified_bound` (only with ``sweep.certify``)
-CERTIFY_VARIABLES = ("certified_lower_bound", "certified_upper_bound", "certified_gap",
-                     "certified_status", "certify_seconds")
-
-
-def _certified_bound(problem, grid, design, cost, loss, feasible) -> dict[str, np.ndarray]:
-    """SCIP's certified bracket on J* at each point of the chunk
-    (:func:`~csc_analysis.bounds.global_opt.certify_batch`, warm-started from the chunk's
-    designs where they are feasible; gap and time limit from the grid's options).
-
-    ``certified_lower_bound`` is the solver's dual bound where the status is optimal or
-    time_limit (a dual bound is valid whenever the search stops), +inf where P1 is
-    certified infeasible, and NaN on error (never a bound the solver did not prove); the
-    upper end is the cost of a design the certificate re-verified (NaN without one).
-    ``certified_gap`` is the chunk's design's gap (J - lower)/J, at feasible designs.
-    """
-    from ..bounds.global_opt import ERROR, INFEASIBLE, STATUSES, certify_batch
-
-    warm = [SimpleNamespace(gain=design.gain[i], packet_loss=float(loss[i]))
-            if feasible[i] else None for i in range(problem.n_instances)]
-    results = certify_batch(problem, gap=grid.options.certify_gap,
-                            time_limit_s=grid.options.certify_time_limit_s,
-                            warm_starts=warm, cross_check=False)
-    lower = np.array([np.nan if r.status == ERROR or r.lower == -np.inf else r.lower
-                      for r in results])
-    upper = np.array([r.upper if r.verified else (np.inf if r.status == INFEASIBLE else np.nan)
-                      for r in results])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        gap = np.where(feasible & np.isfinite(lower), (cost - lower) / cost, np.nan)
-    return {"certified_lower_bound": lower, "certified_upper_bound": upper,
-            "certified_gap": gap,
-            "certified_status": np.array([STATUSES.index(r.status) for r in results],
-                                         dtype=np.int8),
-            "certify_seconds": np.array([r.seconds for r in results])}
-
-
 def _split_key(sc) -> str:
     """The least-loss split does not depend on rho (P1c is not among its constraints):
     points that differ only in rho share it."""
@@ -290,6 +253,44 @@ def _monte_carlo(grid, scenarios, design, seeds):
         out["mc_final_distance"][i], out["mc_final_distance_se"][i] = float(dist.mean()), se(dist)
         out["mc_loss"][i], out["mc_loss_se"][i] = float(loss.mean()), se(loss)
     return out
+
+
+#: the variables of :func:`_certified_bound` (only with ``sweep.certify``)
+CERTIFY_VARIABLES = ("certified_lower_bound", "certified_upper_bound", "certified_gap",
+                     "certified_status", "certify_seconds")
+
+
+def _certified_bound(problem, grid, design, cost, loss, feasible) -> dict[str, np.ndarray]:
+    """SCIP's certified bracket on J* at each point of the chunk
+    (:func:`~csc_analysis.bounds.global_opt.certify_batch`, warm-started from the chunk's
+    designs where they are feasible; gap and time limit from the grid's options).
+
+    ``certified_lower_bound`` is the solver's dual bound where the status is optimal or
+    time_limit (a dual bound is valid whenever the search stops), +inf where P1 is
+    certified infeasible, and NaN on error (never a bound the solver did not prove); the
+    upper end is the cost of a design the certificate re-verified (NaN without one).
+    ``certified_gap`` is the chunk's design's gap (J - lower)/J, at feasible designs.
+    """
+    from types import SimpleNamespace
+
+    from ..bounds.global_opt import ERROR, INFEASIBLE, STATUSES, certify_batch
+
+    warm = [SimpleNamespace(gain=design.gain[i], packet_loss=float(loss[i]))
+            if feasible[i] else None for i in range(problem.n_instances)]
+    results = certify_batch(problem, gap=grid.options.certify_gap,
+                            time_limit_s=grid.options.certify_time_limit_s,
+                            warm_starts=warm, cross_check=False)
+    lower = np.array([np.nan if r.status == ERROR or r.lower == -np.inf else r.lower
+                      for r in results])
+    upper = np.array([r.upper if r.verified else (np.inf if r.status == INFEASIBLE else np.nan)
+                      for r in results])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        gap = np.where(feasible & np.isfinite(lower), (cost - lower) / cost, np.nan)
+    return {"certified_lower_bound": lower, "certified_upper_bound": upper,
+            "certified_gap": gap,
+            "certified_status": np.array([STATUSES.index(r.status) for r in results],
+                                         dtype=np.int8),
+            "certify_seconds": np.array([r.seconds for r in results])}
 
 
 def compute_chunk(task: ChunkTask) -> xr.Dataset:
