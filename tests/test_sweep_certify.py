@@ -94,6 +94,15 @@ def test_time_limit_keeps_a_valid_dual_bound():
     lo, cost = float(ds["certified_lower_bound"].values[0]), float(ds["cost"].values[0])
     assert np.isfinite(lo) and 0 < lo <= cost
     assert lo <= float(ds["certified_upper_bound"].values[0])
+    # a limit that strikes before the first relaxation: time_limit and no bound (SCIP's
+    # -infinity is not passed on as a number)
+    g = make_grid({"control.rho": [0.995], "sensing.bits": [4]}, BASE,
+                  {"bounds": False, "certify": True, "certify_gap": 1e-9,
+                   "certify_time_limit_s": 1e-6})
+    ds = compute_chunk(ChunkTask(g, 0, np.array([0])))
+    assert int(ds["certified_status"].values[0]) == TIME_LIMIT
+    assert np.isnan(ds["certified_lower_bound"].values[0])
+    assert np.isnan(ds["certified_gap"].values[0])
 
 
 def test_missing_or_crashing_solver_gives_nan_and_the_error_status(monkeypatch):

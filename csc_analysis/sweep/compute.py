@@ -66,7 +66,8 @@ VARIABLES: dict[str, tuple[str, str, str]] = {
     "certified_lower_bound": ("1", "bound", "SCIP's certified dual bound on J* of P1 at the "
                               "point (bounds.global_opt.certify_p1, less 1e-9 relative; "
                               "+inf where P1 is certified infeasible, NaN where the solver "
-                              "gave no bound: status error); only with sweep.certify"),
+                              "gave no bound: status error, or a time limit before any "
+                              "bound above J >= 0); only with sweep.certify"),
     "certified_upper_bound": ("1", "bound", "cost J of the best design the certificate "
                               "verified with evaluate_designs (an upper bound on J*; +inf "
                               "where P1 is certified infeasible, NaN without a verified "
@@ -267,7 +268,8 @@ def _certified_bound(problem, grid, design, cost, loss, feasible) -> dict[str, n
 
     ``certified_lower_bound`` is the solver's dual bound where the status is optimal or
     time_limit (a dual bound is valid whenever the search stops), +inf where P1 is
-    certified infeasible, and NaN on error (never a bound the solver did not prove); the
+    certified infeasible, and NaN on error or where the solver proved nothing above the
+    trivial J >= 0 (never a bound the solver did not prove); the
     upper end is the cost of a design the certificate re-verified (NaN without one).
     ``certified_gap`` is the chunk's design's gap (J - lower)/J, at feasible designs.
     """
@@ -280,7 +282,9 @@ def _certified_bound(problem, grid, design, cost, loss, feasible) -> dict[str, n
     results = certify_batch(problem, gap=grid.options.certify_gap,
                             time_limit_s=grid.options.certify_time_limit_s,
                             warm_starts=warm, cross_check=False)
-    lower = np.array([np.nan if r.status == ERROR or r.lower == -np.inf else r.lower
+    # J >= 0 (sums of weighted squares): a negative dual bound proves nothing (SCIP's
+    # -infinity, returned as a finite number when the limit strikes before the root LP)
+    lower = np.array([np.nan if r.status == ERROR or not r.lower >= 0 else r.lower
                       for r in results])
     upper = np.array([r.upper if r.verified else (np.inf if r.status == INFEASIBLE else np.nan)
                       for r in results])

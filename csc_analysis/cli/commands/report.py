@@ -14,8 +14,8 @@ from ..common import (
 
 NAME = "report"
 HELP = ("build the HTML report: scenario, errata, reproduction and claim verdicts, "
-        "sensitivity maps, bounds against DE, certified global optimum of P1, fleet "
-        "allocation, queue-model check (resumable)")
+        "sensitivity maps, bounds against DE, certified global optimum of P1 (headline "
+        "points and a certified sub-grid), fleet allocation, queue-model check (resumable)")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
