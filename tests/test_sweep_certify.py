@@ -10,6 +10,8 @@ floor for the point certified infeasible.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import xarray as xr
@@ -183,6 +185,12 @@ def test_certify_options_from_toml_and_cli(tmp_path, capsys):
                          "--certify-gap", "0.02", "--certify-time-limit", "3"])
     o = build_grid(args).options
     assert (o.certify, o.certify_gap, o.certify_time_limit_s) == (True, 0.02, 3.0)
+    store = tmp_path / "ok"  # rho = 0.99 certified infeasible, 0.999 certified optimal
+    assert main(["sweep", "--axis", "control.rho=0.99,0.999", "--out", str(store),
+                 "--set", "de.max_generations=25", "--no-bounds", "--certify",
+                 "--certify-gap", "0.01", "--json"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert got["certified"] == {"optimal": 1, "infeasible": 1, "time_limit": 0, "error": 0}
     for bad in (["--certify", "--certify-gap", "2"], ["--certify-gap", "0.1"],
                 ["--certify", "--certify-time-limit", "-1"]):
         out = tmp_path / "bad"
@@ -208,18 +216,28 @@ def test_certify_off_keeps_the_grid_identity_and_on_changes_it():
 
 
 def test_on_a_local_dask_cluster_and_resumed_equals_in_process(tmp_path, chunk):
-    """The certified variables from 2 local Dask workers (one chunk each) and from a store
-    that was stopped after one chunk and resumed equal the in-process chunk."""
+    """The certified variables from 2 local Dask workers (one chunk each), from a scheduler
+    address (2 worker processes), and from a store that was stopped after one chunk and
+    resumed equal the in-process chunk."""
+    import logging
+
+    from distributed import LocalCluster
+
     g_ref, ref = chunk
     g = make_grid(AXES, BASE, CERT | {"chunk_size": 2})
     dist = run_sweep(g, tmp_path / "d", workers=2, progress=False)
     assert dist.executor == "local Dask cluster, 2 workers" and dist.computed_chunks == 2
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=":0", silence_logs=logging.ERROR) as cluster:
+        sched = run_sweep(g, tmp_path / "s", scheduler=cluster.scheduler_address,
+                          progress=False)
+    assert sched.executor.startswith("Dask scheduler") and sched.computed_chunks == 2
     first = run_sweep(g, tmp_path / "r", progress=False, max_chunks=1)
     assert first.computed_chunks == 1 and int(first.dataset["done"].sum()) == 2
     resumed = run_sweep(g, tmp_path / "r", progress=False)
     assert resumed.computed_chunks == 1 and resumed.skipped_chunks == 1
     flat_ref = ref.drop_vars(list(g_ref.dims))
-    for ds in (dist.dataset, resumed.dataset):
+    for ds in (dist.dataset, sched.dataset, resumed.dataset):
         assert ds["certified_lower_bound"].attrs["kind"] == "bound"
         assert ds["certified_status"].attrs["flag_meanings"] == " ".join(STATUSES)
         for v in (*CERTIFY_VARIABLES, "cost"):

@@ -110,13 +110,19 @@ def summary(run) -> dict:
     ds = run.dataset
     done = ds["done"].values
     feas = ds["feasible"].values[done] if "feasible" in ds else np.array([])
+    extra = {}
+    if "certified_status" in ds:  # --certify: points per certificate status
+        from ...bounds.global_opt import STATUSES
+
+        codes = ds["certified_status"].values[done]
+        extra["certified"] = {s: int(np.sum(codes == k)) for k, s in enumerate(STATUSES)}
     return {
         "store": str(run.store), "executor": run.executor, "points": int(done.size),
         "points_done": int(done.sum()), "chunks_total": run.total_chunks,
         "chunks_computed": run.computed_chunks, "chunks_resumed": run.skipped_chunks,
         "seconds": run.seconds, "dims": {d: int(ds.sizes[d]) for d in ds["done"].dims},
         "feasible_share": float(np.mean(feas)) if feas.size else None,
-    }
+    } | extra
 
 
 def run(args: argparse.Namespace) -> int:
