@@ -128,23 +128,20 @@ def certification_section(sc: Scenario, out: Path, fast: bool, progress: bool,
         if r["below_convex_bound"]:
             findings.append(f"Flag: at the {label} point the solver's bound is below the "
                             "convex bound.")
-    from .summary import _first_sentence
+    data = {label: r for label, r in results}
+    if sub is not None:  # without it the summary takes the first finding
+        from .summary import _first_sentence
 
-    head = _first_sentence(findings[0]) if findings else ""
-    if sub is not None:
         findings.append(sub["reading"])
         if sub["feasible_designs"]:  # one headline: the summary takes one per section first
-            head = (head.rstrip(".") + "; " if head else "") + (
+            head = _first_sentence(findings[0]).rstrip(".") + "; " if findings[:-1] else ""
+            text = head + (
                 f"on the certified sub-grid ({sub['points']} points) the DE design's "
                 f"certified gap is at most {sub['worst_de_gap']:.2e} at every feasible point "
                 f"({sub['counts']['optimal']} certified optimal, "
                 f"{sub['counts']['time_limit']} on the time limit).")
-    if head:
-        heads.append((head, "certify"))
-    data = {label: r for label, r in results}
-    if heads:
-        data["headlines"] = heads
-    if sub is not None:
+            heads.append((text[0].upper() + text[1:], "certify"))
+            data["headlines"] = heads
         data["subgrid"] = sub
     return Section("certify", "Certified global optimum of P1", findings=tuple(findings),
                    body=body, figures=figures, seconds=time.perf_counter() - t0, data=data)
