@@ -1,0 +1,557 @@
+"""A tighter cheap lower bound on J* of P1: McCormick relaxation of u_t = K x_t, branched on K.
+
+The bound of :mod:`.lower_bound` frees the input sequence and loses 5-23 % against the DE
+design. This one keeps the static gain through McCormick envelopes and branches on K.
+
+**What is relaxed.** :mod:`.loss_reduction` shows ``P1 = V(eps_min)`` with
+``V(eps) = min_K {J(K, eps) : P1c(K, eps), K in the box}`` nondecreasing in eps (the
+bandwidths enter only through the loss, ``P1b``/``P1d``/Theorem 1's domain do not involve
+K). :func:`~.loss_reduction.reachable_loss` gives ``eps_lower <= eps_min``, so
+``V(eps_lower) <= V(eps_min) = J*``: every quantity below is at ``eps = eps_lower``
+(``keep = 1 - eps``), and a lower bound of V(eps_lower) is one of J*. In the scaled units
+of :func:`~.global_model.reduced_data` (states divided by s = |X^_0|, cost by s^2), for
+every gain K of a box B = [k_lo, k_hi] with trajectory ``x_{t+1} = A~x_t + keep B~u_t``,
+``u_t = K x_t`` (``P1f``), the point (K, x, u, W = K_ij x_{t,j}, t_1 = Tr(K'B~'B~K), ...)
+satisfies every constraint of the relaxation:
+
+* ``P1f`` exactly (linear in x, u), ``u_0 = K x_0`` exactly (x_0 = X^_0/s is data);
+* ``u_t = sum_j W_{t,ij}`` with the four McCormick inequalities of each product
+  ``W = K_ij x_{t,j}`` over ``K_ij in [k_lo, k_hi]``, ``x_{t,j} in [xl, xh]`` (t >= 1):
+  they hold for any product of two numbers in their intervals;
+* state and input intervals [xl, xh], [ul, uh] that contain the trajectory of every K in
+  B: interval arithmetic through ``x_{t+1} = A~x_t + keep B~(K x_t)`` (as
+  :func:`~.global_model.state_intervals`), intersected at every step with the caps that
+  the cutoff implies (next item), so that they do not blow up over the horizon;
+* with an upper bound U (a feasible design's cost, e.g. DE's: U >= J* since P1 =
+  V(eps_min) <= J_DE), the cutoff ``J <= U``: ``x_0'Qx_0`` is fixed and every other term of
+  ``ControlCost`` is >= 0, so ``x_t'Qx_t <= U/s^2 - x_0'Qx_0 =: c`` and hence
+  ``|x_{t,j}| <= sqrt(c (Q^-1)_jj)`` (Cauchy-Schwarz; Q > 0), likewise for u with R and x_N
+  with w P_f. A box whose relaxation exceeds U, or is infeasible under the cutoff, holds
+  no design cheaper than U and is pruned; the bound reported is the minimum of U and the
+  open boxes' bounds, which is <= J* whenever U >= J* (the optimum lies in an open box, or
+  every box has bound >= U >= J*, so J* = U) and <= U < J* otherwise: valid for any U;
+* the cost ``sum_{t<N} x_t'Qx_t + u_t'Ru_t + w x_N'P_f x_N`` (``ControlCost``; w = 1/2
+  printed, 1 derived) exactly (convex quadratic);
+* ``P1c`` (``rhoTheorem`` at X^_0): ``va + keep (2 g'u_0 + u_0'Gu_0 + F_e t_2) <= rho`` with
+  ``t_2 = Tr(K'M'PMK)`` (M = B printed, B~ derived), ``F_e = alpha + beta t_1`` (``Longeq_1``,
+  alpha, beta >= 0) and, derived, ``F_e >= E_0``. The left side grows in t_1 and t_2, so
+  epigraph variables ``t_1 >= Tr(K'B~'B~K)``, ``t_2 >= Tr(K'M'PMK)`` are exact. For one
+  input (m = 1) both traces are multiples of |K|^2 (the "trace link" of
+  :mod:`.global_model`), ``t_2 = (M'PM/B~'B~) t_1``, and ``F_e t_2`` becomes
+  ``max(alpha r t_1 + beta r t_1^2, E_0 r t_1)``: P1c is a convex constraint in (u_0, t_1),
+  kept exactly. For m > 1 the product ``t_1 t_2`` is replaced by a variable w above its two
+  McCormick under-estimators on [t_1lo, t_1hi] x [t_2lo, t_2hi] (bounds of the traces over
+  the box and the ball: ``lambda_min/max`` of the Gram matrix times the least/largest
+  |K|_F^2): valid because the true (t_1, t_2) lie in that rectangle and beta >= 0;
+* the gain box intersected with the ball ``|K|_F <= R`` that P1c itself implies
+  (:func:`~.global_model.gain_radius`, ``rhoTheorem``).
+
+So the relaxation's minimum over B is <= min {J : K in B, P1c} and the minimum over the
+boxes of a partition is <= V(eps_lower) <= J*. It is a convex QCQP (second-order cones),
+compiled once per plant, weights, horizon, variant and cutoff with cvxpy Parameters (DPP,
+:class:`GainRelaxationProgram`), and re-solved by Clarabel on the compiled parameter-to-data
+map of :class:`~.lower_bound._DirectClarabel` for every box. Each node value is the
+solver's optimum less :data:`VALUE_MARGIN` relative (its tolerance); a pruned-as-infeasible
+box rests on Clarabel's infeasibility certificate, as in :mod:`.lower_bound`.
+
+**Bound tightening** (valid for the same reason as the cutoff): at the root, each gain
+entry is minimised and maximised over the relaxation with the cutoff (``obbt``); the box
+shrinks to those values (less a margin), the intervals are recomputed and the root is
+solved again. Measured in ``benchmarks/bench_gain_relaxation.py``.
+
+**Branch and bound** (:func:`gain_relaxation_bound`): best first; a box is split at the
+middle of its widest *scaled* gain dimension (width times the largest |x_{t,j}| it
+multiplies); a child's bound is the larger of its own and its parent's; it stops when
+``(U - LB)/U <= target_gap`` or after ``max_nodes`` relaxations.
+
+**Where it is still loose.** At points where P1c binds hard (rho a little above the
+gain-independent floor, r = 6) the optimum uses large gains on the small components of X^_0
+(e.g. K = (-0.02, -1.85, -3.38) at rho = 0.99856, D_c,max = 0.0705 s, r = 6), so the
+box stays wide in (K_2, K_3), the state intervals stay wide after a few steps and the
+envelopes let u_t move almost freely: the root relaxation loses 16.6 % there (SCIP's own
+root, with its cuts and bound tightening, loses 11.2 %), and reaching 10 % takes about
+two hundred boxes. The figures over the report's grid are in ``benchmarks/README.md``.
+"""
+
+from __future__ import annotations
+
+import heapq
+import time
+from dataclasses import dataclass
+
+import cvxpy as cp
+import numpy as np
+
+from ..errors import InvalidArgumentError
+from ..model.design import P1Problem
+from ..validation import check_in_range, check_positive_int
+from ..variants import closed_form
+from ._solver import TIGHT_CLARABEL, SolverOptions, solve
+from .global_model import INTERVAL_PAD, ReducedData, gain_radius, rate_floor, reduced_data
+from .loss_reduction import REACHABLE, UNREACHABLE, ReachableLoss, reachable_loss
+from .lower_bound import _DirectClarabel, _sqrt_psd
+
+KEPT_CONSTRAINTS: tuple[str, ...] = (
+    "reduction: P1 = V(eps_min) >= V(eps_lower), V nondecreasing (loss_reduction)",
+    "P1f: x_{t+1} = A~x_t + keep B~u_t, u_0 = K X^_0 exactly",
+    "u_t = K x_t (t >= 1) through McCormick envelopes of K_ij x_{t,j} on the gain box and "
+    "interval bounds of the states",
+    "ControlCost exactly (convex quadratic); with an upper bound U: J <= U and the state and "
+    "input caps it implies",
+    "P1c at X^_0: exact convex form for m = 1 (trace link); m > 1: McCormick under-estimator "
+    "of Tr(K'B~'B~K) Tr(K'M'PMK)",
+    "gain box intersected with the Theorem 4 ball |K|_F <= R (gain_radius)",
+)
+VALUE_MARGIN = 1e-6      # relative margin taken off each relaxation value (solver tolerance)
+CUTOFF_SLACK = 1e-7      # the cutoff J <= U (1 + CUTOFF_SLACK): robust to rounding
+OBBT_MARGIN = 1e-7       # relative (to the box width) margin on tightened gain bounds
+#: Clarabel, then Clarabel tightened (no SCS: an unsolved box keeps its parent's bound).
+NODE_SOLVER = SolverOptions(attempts=((cp.CLARABEL, {}), (cp.CLARABEL, TIGHT_CLARABEL)))
+
+TARGET = "target"            # the gap to the upper bound reached
+NODE_LIMIT = "node_limit"    # the node budget ran out first: a valid, looser bound
+ROOT_ONLY = "root_only"      # no upper bound given: the root relaxation only
+INFEASIBLE = "infeasible"    # P1 infeasible (floor, no split, or every box infeasible)
+UNKNOWN = "unknown"          # the root relaxation was not solved: no bound (NaN)
+STATUSES: tuple[str, ...] = (TARGET, NODE_LIMIT, ROOT_ONLY, INFEASIBLE, UNKNOWN)
+
+
+@dataclass(frozen=True, eq=False)
+class GainBound:
+    """Result of :func:`gain_relaxation_bound`: ``value <= J*`` (``kind = "bound"``).
+
+    ``gap = (upper - value) / upper`` against the given upper bound (NaN without one);
+    ``eps`` is the loss the relaxation uses (the lower end of the least-loss bracket);
+    ``nodes`` the boxes solved, ``solves`` every relaxation solved (bound tightening
+    included); ``root_value`` the first relaxation's bound (before tightening).
+    """
+
+    value: float
+    status: str
+    gap: float
+    upper: float
+    eps: float
+    nodes: int
+    solves: int
+    root_value: float
+    seconds: float
+    kept_constraints: tuple[str, ...]
+    loss: ReachableLoss | None
+    reason: str = ""
+    kind: str = "bound"
+
+
+def capped_intervals(a_t: np.ndarray, b_t: np.ndarray, keep: float, x0: np.ndarray,
+                     k_lo: np.ndarray, k_hi: np.ndarray, horizon: int,
+                     x_cap: np.ndarray | None = None, u_cap: np.ndarray | None = None):
+    """Interval bounds (lo, hi) of shape (N+1, n) on the states and (N, m) on the inputs of
+    ``u_t = K x_t``, ``x_{t+1} = A~x_t + keep B~u_t`` for every K in [k_lo, k_hi] whose
+    trajectory stays within the caps ``|x_t| <= x_cap[t]`` (N+1, n) and ``|u_t| <= u_cap``
+    (m,): interval arithmetic, intersected with the caps at every step (with infinite caps
+    it is :func:`~.global_model.state_intervals`). Widened by ``INTERVAL_PAD`` for rounding.
+    """
+    n, m = a_t.shape[0], b_t.shape[1]
+    x_cap = np.full((horizon + 1, n), np.inf) if x_cap is None else x_cap
+    u_cap = np.full(m, np.inf) if u_cap is None else u_cap
+    xl, xh = [x0.copy()], [x0.copy()]
+    ul_all, uh_all = [], []
+    bk = keep * b_t
+    for t in range(horizon):
+        prods = np.stack([k_lo * xl[t], k_lo * xh[t], k_hi * xl[t], k_hi * xh[t]])
+        ul, uh = prods.min(axis=0).sum(axis=1), prods.max(axis=0).sum(axis=1)
+        pad = INTERVAL_PAD * (np.abs(ul) + np.abs(uh))
+        ul, uh = np.maximum(ul - pad, -u_cap), np.minimum(uh + pad, u_cap)
+        ul_all.append(ul)
+        uh_all.append(uh)
+        lo = (np.minimum(a_t * xl[t], a_t * xh[t]).sum(axis=1)
+              + np.minimum(bk * ul, bk * uh).sum(axis=1))
+        hi = (np.maximum(a_t * xl[t], a_t * xh[t]).sum(axis=1)
+              + np.maximum(bk * ul, bk * uh).sum(axis=1))
+        pad = INTERVAL_PAD * (np.abs(lo) + np.abs(hi))
+        xl.append(np.maximum(lo - pad, -x_cap[t + 1]))
+        xh.append(np.minimum(hi + pad, x_cap[t + 1]))
+    return np.array(xl), np.array(xh), np.array(ul_all), np.array(uh_all)
+
+
+def _cap_from(weight: np.ndarray, budget: float) -> np.ndarray:
+    """``|v_j| <= sqrt(budget (W^-1)_jj)`` on ``v'Wv <= budget`` (W > 0; else inf)."""
+    w = 0.5 * (weight + weight.T)
+    if budget < 0:
+        return np.zeros(w.shape[0])
+    if np.linalg.eigvalsh(w)[0] <= 1e-12 * max(1.0, float(np.abs(w).max())):
+        return np.full(w.shape[0], np.inf)
+    return np.sqrt(budget * np.diag(np.linalg.inv(w))) * (1 + 1e-9)
+
+
+def cost_caps(prob: P1Problem, d: ReducedData, ub_scaled: float):
+    """Caps on |x_t| (N+1, n) and |u_t| (m,) that ``J/s^2 <= ub_scaled`` implies (module
+    docstring); infinite without a finite bound."""
+    n, hor = prob.n_states, prob.horizon
+    if not np.isfinite(ub_scaled):
+        return np.full((hor + 1, n), np.inf), np.full(prob.n_inputs, np.inf)
+    c = ub_scaled - float(d.x0 @ prob.q @ d.x0)
+    x_cap = np.empty((hor + 1, n))
+    x_cap[0] = np.abs(d.x0) * (1 + 1e-9)
+    x_cap[1:hor] = _cap_from(prob.q, c)
+    x_cap[hor] = _cap_from(d.w_terminal * prob.p_terminal, c)
+    return x_cap, _cap_from(prob.r, c)
+
+
+class GainRelaxationProgram:
+    """The relaxation of the module docstring for one box, compiled once (cvxpy Parameters,
+    DPP) per plant, weights, horizon, variant and ``cutoff``; :meth:`solve` sets the data of
+    a box and re-solves. Build it with :func:`gain_relaxation_program` (cached)."""
+
+    def __init__(self, prob: P1Problem, cutoff: bool) -> None:
+        cf = closed_form(prob.variant)
+        a_t, b_t, n, m, hor = (prob.a_tilde, prob.b_tilde, prob.n_states, prob.n_inputs,
+                               prob.horizon)
+        self.n, self.m, self.hor, self.cutoff = n, m, hor, cutoff
+        mn, h1 = m * n, hor - 1
+        m_in = prob.b_continuous if cf == "printed" else b_t
+        self._gram_b = b_t.T @ b_t
+        self._gram_mp = m_in.T @ prob.p_lyapunov @ m_in  # M'PM (divided by |X|^2_P later)
+        self._gram_g = b_t.T @ prob.p_lyapunov @ b_t
+        self.link = m == 1 and float(self._gram_b[0, 0]) > 0
+        w_f = 0.5 if cf == "printed" else 1.0
+        P = cp.Parameter
+        self.K = cp.Variable((m, n), name="K")
+        self.x = cp.Variable((hor + 1, n), name="x")
+        self.u = cp.Variable((hor, m), name="u")
+        self.t1 = cp.Variable(nonneg=True, name="t1")
+        self.f = cp.Variable(nonneg=True, name="FeT2")
+        p = {"x0": P(n), "keep": P(nonneg=True), "klo": P((m, n)), "khi": P((m, n)),
+             "xlb": P((hor, n)), "xhb": P((hor, n)), "ulb": P((hor, m)), "uhb": P((hor, m)),
+             "rad2": P(nonneg=True), "c_cost": P(nonneg=True), "d": P(mn),
+             "c_lin": P(m), "c_quad": P(nonneg=True), "a1": P(nonneg=True),
+             "a2": P(nonneg=True), "a3": P(nonneg=True), "rhs": P()}
+        if h1 > 0:
+            p.update({f"mc{i}": P((h1, mn)) for i in range(4)})
+        if cutoff:
+            p["ub"] = P(nonneg=True)
+        if not self.link:
+            p.update({"c_m": P(nonneg=True), "t1lo": P(nonneg=True), "t1hi": P(nonneg=True),
+                      "t2lo": P(nonneg=True), "t2hi": P(nonneg=True), "t12lo": P(nonneg=True),
+                      "t12hi": P(nonneg=True)})
+        self.p = p
+        q_h, r_h, pf_h = _sqrt_psd(prob.q), _sqrt_psd(prob.r), _sqrt_psd(prob.p_terminal)
+        cost = (cp.sum_squares(self.x[:hor] @ q_h.T) + cp.sum_squares(self.u @ r_h.T)
+                + w_f * cp.sum_squares(pf_h @ self.x[hor]))
+        k_vec = cp.reshape(self.K, (1, mn), order="C")
+        cons = [self.x[0] == p["x0"],
+                self.x[1:] == self.x[:hor] @ a_t.T + p["keep"] * (self.u @ b_t.T),
+                self.u[0] == self.K @ p["x0"],
+                self.K >= p["klo"], self.K <= p["khi"], cp.sum_squares(self.K) <= p["rad2"],
+                self.x[1:] >= p["xlb"], self.x[1:] <= p["xhb"],
+                self.u >= p["ulb"], self.u <= p["uhb"]]
+        if h1 > 0:
+            self.w = cp.Variable((h1, mn), name="W")
+            ones = np.ones((h1, 1))
+            x_rep = cp.hstack([self.x[1:hor]] * m) if m > 1 else self.x[1:hor]
+            k_rep = ones @ k_vec
+            klo_rep = ones @ cp.reshape(p["klo"], (1, mn), order="C")
+            khi_rep = ones @ cp.reshape(p["khi"], (1, mn), order="C")
+            xl_rep = cp.hstack([p["xlb"][:h1]] * m) if m > 1 else p["xlb"][:h1]
+            xh_rep = cp.hstack([p["xhb"][:h1]] * m) if m > 1 else p["xhb"][:h1]
+            mul = cp.multiply
+            cons += [self.w >= mul(klo_rep, x_rep) + mul(xl_rep, k_rep) - p["mc0"],
+                     self.w >= mul(khi_rep, x_rep) + mul(xh_rep, k_rep) - p["mc1"],
+                     self.w <= mul(khi_rep, x_rep) + mul(xl_rep, k_rep) - p["mc2"],
+                     self.w <= mul(klo_rep, x_rep) + mul(xh_rep, k_rep) - p["mc3"]]
+            for i in range(m):
+                cons.append(self.u[1:, i] == cp.sum(self.w[:, i * n:(i + 1) * n], axis=1))
+        # P1c, divided by |room| (the solver's tolerances then act on an O(1) right side)
+        g_h = _sqrt_psd(self._gram_g)
+        u0 = self.u[0]
+        cons.append(p["c_lin"] @ u0 + p["c_quad"] * cp.sum_squares(g_h @ u0) + self.f
+                    <= p["rhs"])
+        cons.append(self.t1 >= cp.sum_squares(_sqrt_psd(self._gram_b) @ self.K))
+        if self.link:  # F_e t_2 = max(alpha r t1 + beta r t1^2, E_0 r t1) (scaled)
+            cons += [self.f >= p["a1"] * self.t1 + p["a2"] * cp.square(self.t1),
+                     self.f >= p["a3"] * self.t1]
+        else:  # F_e t_2 >= alpha t2 + beta w12, w12 >= McCormick(t1 t2); F_e t_2 >= E_0 t2
+            self.t2 = cp.Variable(nonneg=True, name="t2")
+            self.w12 = cp.Variable(nonneg=True, name="t1t2")
+            cons += [self.t2 >= p["c_m"] * cp.sum_squares(_sqrt_psd(self._gram_mp) @ self.K),
+                     self.t1 <= p["t1hi"], self.t2 <= p["t2hi"],
+                     self.w12 >= p["t1lo"] * self.t2 + p["t2lo"] * self.t1 - p["t12lo"],
+                     self.w12 >= p["t1hi"] * self.t2 + p["t2hi"] * self.t1 - p["t12hi"],
+                     self.f >= p["a1"] * self.t2 + p["a2"] * self.w12,
+                     self.f >= p["a3"] * self.t2]
+        if cutoff:
+            cons.append(cost <= p["ub"])
+        self.cost = cost
+        objective = p["c_cost"] * cost + p["d"] @ cp.reshape(self.K, (mn,), order="C")
+        self.problem = cp.Problem(cp.Minimize(objective), cons)
+        if not self.problem.is_dcp(dpp=True):  # pragma: no cover - a programming error
+            raise RuntimeError("the gain relaxation is not DPP")
+        self._params = tuple(p.values())
+        self._direct: _DirectClarabel | None = None
+        self._direct_tried = False
+
+    def set_box(self, d: ReducedData, k_lo, k_hi, radius: float, xl, xh, ul, uh,
+                ub_scaled: float = np.inf) -> None:
+        """Set the Parameters for one box (scaled units of :func:`reduced_data`)."""
+        p, m, hor = self.p, self.m, self.hor
+        p["x0"].value = d.x0
+        p["keep"].value = d.keep
+        p["klo"].value, p["khi"].value = k_lo, k_hi
+        p["xlb"].value, p["xhb"].value = xl[1:], xh[1:]
+        p["ulb"].value, p["uhb"].value = ul, uh
+        big = float(np.sum(np.maximum(k_lo**2, k_hi**2)))
+        p["rad2"].value = min(radius**2, big) if np.isfinite(radius) else big
+        if hor > 1:
+            klo_v, khi_v = np.ravel(k_lo), np.ravel(k_hi)
+            xl_r, xh_r = np.tile(xl[1:hor], (1, m)), np.tile(xh[1:hor], (1, m))
+            p["mc0"].value = klo_v * xl_r
+            p["mc1"].value = khi_v * xh_r
+            p["mc2"].value = khi_v * xl_r
+            p["mc3"].value = klo_v * xh_r
+        if self.cutoff:
+            p["ub"].value = max(0.0, float(ub_scaled)) * (1 + CUTOFF_SLACK)
+        room = d.rho - d.va
+        sc = abs(room) if abs(room) > 1e-12 else 1.0
+        tg = float(np.trace(self._gram_g))
+        vx_fac = float(np.trace(d.gram)) / tg if tg > 0 else 0.0  # s^2/|X|^2_P
+        p["c_lin"].value = 2.0 * d.keep * d.g / sc
+        p["c_quad"].value = d.keep * vx_fac / sc  # gram = B~'PB~ s^2/|X|^2_P
+        p["rhs"].value = room / sc
+        e0 = d.e0 if (d.derived and d.alpha < d.e0) else 0.0
+        if self.link:
+            r = float(d.gram_m[0, 0] / d.gram_b[0, 0])
+            p["a1"].value = d.keep * d.alpha * r / sc
+            p["a2"].value = d.keep * d.beta * r / sc
+            p["a3"].value = d.keep * e0 * r / sc
+        else:
+            c_m = float(np.trace(d.gram_m) / np.trace(self._gram_mp)) if np.trace(
+                self._gram_mp) > 0 else 0.0  # 1/|X|^2_P
+            p["c_m"].value = c_m
+            p["a1"].value = d.keep * d.alpha / sc
+            p["a2"].value = d.keep * d.beta / sc
+            p["a3"].value = d.keep * e0 / sc
+            near = np.where((k_lo <= 0) & (k_hi >= 0), 0.0, np.minimum(k_lo**2, k_hi**2))
+            lo2, hi2 = float(near.sum()), p["rad2"].value
+            eb, em = np.linalg.eigvalsh(self._gram_b), np.linalg.eigvalsh(self._gram_mp) * c_m
+            t1lo, t1hi = max(eb[0], 0.0) * lo2, eb[-1] * hi2 * (1 + 1e-9)
+            t2lo, t2hi = max(em[0], 0.0) * lo2, em[-1] * hi2 * (1 + 1e-9)
+            p["t1lo"].value, p["t1hi"].value = t1lo, t1hi
+            p["t2lo"].value, p["t2hi"].value = t2lo, t2hi
+            p["t12lo"].value, p["t12hi"].value = t1lo * t2lo, t1hi * t2hi
+
+    def solve(self, objective=None, options: SolverOptions = NODE_SOLVER):
+        """Solve with the box set by :meth:`set_box`. ``objective``: None (the cost) or
+        ``(j, sign)`` (minimise ``sign * vec(K)_j``). Returns (status, value, K)."""
+        mn = self.m * self.n
+        if objective is None:
+            self.p["c_cost"].value, self.p["d"].value = 1.0, np.zeros(mn)
+        else:
+            j, sign = objective
+            self.p["c_cost"].value = 0.0
+            self.p["d"].value = float(sign) * np.eye(mn)[j]
+        if not self._direct_tried:
+            self._direct_tried = True
+            self._direct = _DirectClarabel.build(self.problem, self._params)
+        direct = self._direct
+        pvec = np.concatenate([np.ravel(q.value) for q in self._params])
+        run = None if direct is None else (lambda solver, settings:
+                                           direct.run(pvec, solver, settings))
+        out = solve(self.problem, options, run)
+        gain = np.asarray(self.K.value) if out.status == "optimal" else None
+        return out.status, (float(out.value) if out.status == "optimal" else np.nan), gain
+
+
+_PROGRAMS: dict[tuple, GainRelaxationProgram] = {}
+
+
+def gain_relaxation_program(prob: P1Problem, cutoff: bool = True) -> GainRelaxationProgram:
+    """The compiled :class:`GainRelaxationProgram` for this plant, weights, horizon, variant
+    and cutoff (cached per process; the key holds every array the program is built on)."""
+    arrays = (prob.a_tilde, prob.b_tilde, prob.b_continuous, prob.q, prob.r, prob.p_terminal,
+              prob.p_lyapunov)
+    key = (closed_form(prob.variant), int(prob.horizon), bool(cutoff),
+           *(np.ascontiguousarray(a, float).tobytes() for a in arrays),
+           *(a.shape for a in arrays))
+    if key not in _PROGRAMS:
+        if len(_PROGRAMS) > 16:
+            _PROGRAMS.clear()
+        _PROGRAMS[key] = GainRelaxationProgram(prob, cutoff)
+    return _PROGRAMS[key]
+
+
+def _split_dimension(k_lo, k_hi, xl, xh) -> int:
+    """Index (row-major) of the widest scaled gain entry: width times the largest |x_{t,j}|
+    (t < N) it multiplies."""
+    mag = np.max(np.maximum(np.abs(xl[:-1]), np.abs(xh[:-1])), axis=0)  # (n,)
+    return int(np.argmax(np.ravel((k_hi - k_lo) * mag[None, :])))
+
+
+def _check_args(target_gap, max_nodes):
+    target_gap = float(check_in_range("target_gap", target_gap, 0.0, 1.0, low_open=True,
+                                      high_open=True))
+    return target_gap, check_positive_int("max_nodes", max_nodes)
+
+
+def gain_relaxation_bound(problem: P1Problem, *, upper: float | None = None,
+                          instance: int = 0, loss: ReachableLoss | None = None,
+                          target_gap: float = 0.1, max_nodes: int = 64,
+                          obbt: bool = True) -> GainBound:
+    """A lower bound on J* of P1 by the branched McCormick relaxation (module docstring).
+
+    Parameters
+    ----------
+    problem : a :class:`~csc_analysis.model.design.P1Problem` (one instance is used).
+    upper : the cost of a feasible design (e.g. the DE design's J), or None. It is the
+        cutoff and the reference of the gap; without it only the root is solved.
+    instance : which instance of a batched problem.
+    loss : a precomputed :func:`~.loss_reduction.reachable_loss` for the instance.
+    target_gap : stop once ``(upper - bound)/upper <= target_gap``, in (0, 1).
+    max_nodes : at most this many boxes are solved (>= 1).
+    obbt : tighten the gain box at the root by minimising and maximising each entry.
+
+    Raises
+    ------
+    InvalidArgumentError
+        For target_gap outside (0, 1), max_nodes < 1, or the printed variant where its
+        Theorem 2 form is undefined (:func:`~.loss_reduction.reachable_loss`).
+    """
+    target_gap, max_nodes = _check_args(target_gap, max_nodes)
+    if not isinstance(problem, P1Problem):
+        raise InvalidArgumentError(f"problem must be a P1Problem, got {type(problem).__name__}")
+    t0 = time.perf_counter()
+    prob = problem.instance(instance) if problem.n_instances > 1 else problem
+    ub = float(upper) if upper is not None and np.isfinite(upper) and upper > 0 else np.inf
+    nan = float("nan")
+
+    def result(value, status, eps=nan, nodes=0, solves=0, root=nan, reason=""):
+        gap = (ub - value) / ub if np.isfinite(ub) and np.isfinite(value) else nan
+        return GainBound(float(value), status, float(gap), float(ub), float(eps), int(nodes),
+                         int(solves), float(root), time.perf_counter() - t0,
+                         KEPT_CONSTRAINTS, loss, reason)
+
+    loss = loss if loss is not None else reachable_loss(prob)
+    if loss.status == UNREACHABLE:
+        return result(np.inf, INFEASIBLE, reason=f"no feasible bandwidth split: {loss.reason}")
+    if loss.status != REACHABLE:
+        return result(nan, UNKNOWN, reason=f"bandwidth part: {loss.reason}")
+    eps = float(loss.eps_lower)
+    d = reduced_data(prob, eps)
+    if d.scale == 0:
+        return result(0.0, TARGET, eps, reason="X^_0 = 0: J = 0")
+    floor = rate_floor(d)
+    if floor > d.rho * (1 + 1e-12):
+        return result(np.inf, INFEASIBLE, eps, reason=f"Theorem 4's gain-independent floor "
+                      f"at the least loss ({floor:.9g}) exceeds rho = {d.rho:g}")
+    s2 = d.scale**2
+    ub_s = ub / s2
+    radius = gain_radius(d)
+    half = min(float(prob.gain_bound), radius)
+    k_lo = np.full((prob.n_inputs, prob.n_states), -half)
+    k_hi = -k_lo
+    x_cap, u_cap = cost_caps(prob, d, ub_s)
+    program = gain_relaxation_program(prob, cutoff=np.isfinite(ub))
+    solves = 0
+
+    def relax(lo, hi, objective=None):
+        nonlocal solves
+        xl, xh, ul, uh = capped_intervals(prob.a_tilde, prob.b_tilde, d.keep, d.x0, lo, hi,
+                                          prob.horizon, x_cap, u_cap)
+        if np.any(xl > xh) or np.any(ul > uh):  # the caps exclude every trajectory
+            return "infeasible", np.inf, None, (xl, xh)
+        program.set_box(d, lo, hi, radius, xl, xh, ul, uh, ub_s)
+        solves += 1
+        st, val, gain = program.solve(objective)
+        return st, val, gain, (xl, xh)
+
+    st, val, _, iv = relax(k_lo, k_hi)
+    if st == "infeasible":
+        if np.isfinite(ub):  # no design below the cutoff: J* >= U (module docstring)
+            return result(ub, TARGET, eps, 1, solves, ub,
+                          "the root relaxation is infeasible under the cutoff J <= upper")
+        return result(np.inf, INFEASIBLE, eps, 1, solves, np.inf,
+                      "the root relaxation is infeasible, hence P1 is (solver's claim)")
+    if st != "optimal":
+        return result(nan, UNKNOWN, eps, 1, solves, nan, "the root relaxation was not solved")
+    root = min(val * s2 * (1 - VALUE_MARGIN), ub)
+    if not np.isfinite(ub):
+        return result(root, ROOT_ONLY, eps, 1, solves, root, "no upper bound: root only")
+    bound = root
+    if obbt and (ub - bound) / ub > target_gap:
+        lo2, hi2 = k_lo.copy(), k_hi.copy()
+        width = k_hi - k_lo
+        for j in range(k_lo.size):
+            for sign, arr in ((1.0, lo2), (-1.0, hi2)):
+                st_j, v_j, _, _ = relax(k_lo, k_hi, (j, sign))
+                if st_j == "optimal":
+                    tight = sign * v_j - sign * OBBT_MARGIN * (np.ravel(width)[j] + 1e-12)
+                    flat = arr.reshape(-1)
+                    flat[j] = max(flat[j], tight) if sign > 0 else min(flat[j], tight)
+        if np.all(lo2 <= hi2):
+            k_lo, k_hi = lo2, hi2
+            st, val, _, iv = relax(k_lo, k_hi)
+            if st == "optimal":
+                bound = max(bound, min(val * s2 * (1 - VALUE_MARGIN), ub))
+            elif st == "infeasible":
+                bound = ub
+    heap = [] if bound >= ub else [(bound, 0, k_lo, k_hi, iv)]
+    nodes, count = 1, 1
+    while heap and (ub - heap[0][0]) / ub > target_gap and nodes < max_nodes:
+        b, _, lo, hi, (xl, xh) = heapq.heappop(heap)
+        j = _split_dimension(lo, hi, xl, xh)
+        mid = 0.5 * (lo.flat[j] + hi.flat[j])
+        for side in (0, 1):
+            c_lo, c_hi = lo.copy(), hi.copy()
+            (c_hi if side == 0 else c_lo).flat[j] = mid
+            st, val, _, civ = relax(c_lo, c_hi)
+            nodes += 1
+            if st == "infeasible":
+                continue
+            cb = b if st != "optimal" else max(b, val * s2 * (1 - VALUE_MARGIN))
+            if cb < ub:
+                heapq.heappush(heap, (cb, count, c_lo, c_hi, civ))
+                count += 1
+    value = min(ub, heap[0][0]) if heap else ub
+    status = TARGET if (ub - value) / ub <= target_gap else NODE_LIMIT
+    return result(value, status, eps, nodes, solves, root)
+
+
+def _loss_key(prob: P1Problem) -> tuple:
+    """What :func:`~.loss_reduction.reachable_loss` depends on (not rho, not the plant)."""
+    arrays = (prob.d_max_s, prob.lambda_u, prob.total_bandwidth_hz, prob.c_d,
+              *(getattr(link, f) for link in (prob.uplink, prob.downlink)
+                for f in ("theta", "snr_linear", "beta")))
+    return (prob.variant, *(float(np.asarray(a, float).ravel()[0]) for a in arrays))
+
+
+def gain_relaxation_batch(problem: P1Problem, upper=None, *, target_gap: float = 0.1,
+                          max_nodes: int = 64, obbt: bool = True) -> list[GainBound]:
+    """:func:`gain_relaxation_bound` for every instance of ``problem``.
+
+    ``upper``: None or one upper bound per instance (e.g. the DE costs; non-finite entries
+    mean none). The least-loss bracket is computed once per distinct bandwidth setting
+    (instances that differ only in rho, the plant or r's quantizer share it when their
+    arrival rate is the same). An instance that raises (the printed variant where it is
+    undefined) gets status ``unknown`` with the message as ``reason``.
+    """
+    target_gap, max_nodes = _check_args(target_gap, max_nodes)
+    i_n = problem.n_instances
+    ups = np.full(i_n, np.nan) if upper is None else np.asarray(upper, float).reshape(-1)
+    if ups.size != i_n:
+        raise InvalidArgumentError(f"upper must have one entry per instance ({i_n}), got "
+                                   f"{ups.size}")
+    losses: dict[tuple, ReachableLoss | str] = {}
+    out = []
+    for i in range(i_n):
+        t0 = time.perf_counter()
+        prob = problem.instance(i) if i_n > 1 else problem
+        key = _loss_key(prob)
+        try:
+            if key not in losses:
+                losses[key] = reachable_loss(prob)
+            out.append(gain_relaxation_bound(prob, upper=ups[i], loss=losses[key],
+                                             target_gap=target_gap, max_nodes=max_nodes,
+                                             obbt=obbt))
+        except InvalidArgumentError as exc:
+            out.append(GainBound(float("nan"), UNKNOWN, float("nan"), float(ups[i]),
+                                 float("nan"), 0, 0, float("nan"), time.perf_counter() - t0,
+                                 KEPT_CONSTRAINTS, None, str(exc)))
+    return out
