@@ -23,6 +23,8 @@ from csc_analysis.bounds.gain_relaxation import (
     cost_caps,
     gain_relaxation_batch,
     gain_relaxation_bound,
+    gain_relaxation_program,
+    least_loss_bracket,
 )
 from csc_analysis.bounds.global_model import gain_radius, reduced_data, state_intervals
 from csc_analysis.bounds.global_opt import certify_p1
@@ -84,6 +86,39 @@ def test_capped_intervals_contain_every_cheap_trajectory():
         x = x @ prob.a_tilde.T + keep * (u @ prob.b_tilde.T)
         assert np.all(x[cheap] >= xl[t + 1] - 1e-9) and np.all(x[cheap] <= xh[t + 1] + 1e-9)
     assert np.all(np.isfinite(xh)) and np.max(xh) < np.max(ref[1])  # the caps did cut
+
+
+def test_cheap_bracket_is_below_the_fine_one_and_close():
+    for over in ({}, {"network.d_max_s": 0.06, "sensing.bits": 4}):
+        prob, _ = _problem(over)
+        fine, cheap = reachable_loss(prob), least_loss_bracket(prob)
+        assert cheap.eps_lower <= fine.eps_lower <= min(fine.eps_min, cheap.eps_min)
+        assert abs(cheap.eps_min - fine.eps_min) < 1e-8  # both verified splits
+        assert cheap.eps_min - cheap.eps_lower < 1e-5
+        assert cheap.source == "the given split"
+
+
+def test_direct_value_agrees_with_cvxpy_unpacking():
+    """The node path (status and value straight from Clarabel on the compiled map) against
+    cvxpy's own solve of the same Parameters, at the root box of Table II."""
+    prob, sc = _problem()
+    loss = least_loss_bracket(prob)
+    d = reduced_data(prob, loss.eps_lower)
+    r = min(gain_radius(d), prob.gain_bound)
+    k_lo, k_hi = np.full((1, 3), -r), np.full((1, 3), r)
+    ub = solve_p1(prob, seed=0, settings=sc.de).cost / d.scale**2
+    x_cap, u_cap = cost_caps(prob, d, ub)
+    iv = capped_intervals(prob.a_tilde, prob.b_tilde, d.keep, d.x0, k_lo, k_hi,
+                          prob.horizon, x_cap, u_cap)
+    program = gain_relaxation_program(prob, cutoff=True)
+    program.set_box(d, k_lo, k_hi, r, *iv, ub)
+    st, val, gain = program.solve()
+    assert st == "optimal" and gain is None
+    st2, val2, gain2 = program.solve(want_gain=True)
+    assert st2 == "optimal" and val == pytest.approx(val2, rel=1e-9)
+    assert np.all(gain2 >= k_lo - 1e-7) and np.all(gain2 <= k_hi + 1e-7)
+    program.problem.solve(solver="CLARABEL")  # cvxpy's whole path, no compiled map
+    assert program.problem.value == pytest.approx(val, rel=1e-7)
 
 
 # -------------------------------------------------------------------- known answers

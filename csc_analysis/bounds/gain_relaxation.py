@@ -87,6 +87,7 @@ from ..model.design import P1Problem
 from ..validation import check_in_range, check_positive_int
 from ..variants import closed_form
 from ._solver import TIGHT_CLARABEL, SolverOptions, solve
+from .bandwidth import least_loss_split
 from .global_model import INTERVAL_PAD, ReducedData, gain_radius, rate_floor, reduced_data
 from .loss_reduction import REACHABLE, UNREACHABLE, ReachableLoss, reachable_loss
 from .lower_bound import _DirectClarabel, _sqrt_psd
@@ -285,72 +286,81 @@ class GainRelaxationProgram:
         self.problem = cp.Problem(cp.Minimize(objective), cons)
         if not self.problem.is_dcp(dpp=True):  # pragma: no cover - a programming error
             raise RuntimeError("the gain relaxation is not DPP")
+        self._names = tuple(p)
         self._params = tuple(p.values())
+        self.vals: dict[str, object] = {}
         self._direct: _DirectClarabel | None = None
         self._direct_tried = False
 
     def set_box(self, d: ReducedData, k_lo, k_hi, radius: float, xl, xh, ul, uh,
                 ub_scaled: float = np.inf) -> None:
         """Set the Parameters for one box (scaled units of :func:`reduced_data`)."""
-        p, m, hor = self.p, self.m, self.hor
-        p["x0"].value = d.x0
-        p["keep"].value = d.keep
-        p["klo"].value, p["khi"].value = k_lo, k_hi
-        p["xlb"].value, p["xhb"].value = xl[1:], xh[1:]
-        p["ulb"].value, p["uhb"].value = ul, uh
+        v, m, hor = self.vals, self.m, self.hor
+        v["x0"] = d.x0
+        v["keep"] = d.keep
+        v["klo"], v["khi"] = k_lo, k_hi
+        v["xlb"], v["xhb"] = xl[1:], xh[1:]
+        v["ulb"], v["uhb"] = ul, uh
         big = float(np.sum(np.maximum(k_lo**2, k_hi**2)))
-        p["rad2"].value = min(radius**2, big) if np.isfinite(radius) else big
+        v["rad2"] = min(radius**2, big) if np.isfinite(radius) else big
         if hor > 1:
             klo_v, khi_v = np.ravel(k_lo), np.ravel(k_hi)
             xl_r, xh_r = np.tile(xl[1:hor], (1, m)), np.tile(xh[1:hor], (1, m))
-            p["mc0"].value = klo_v * xl_r
-            p["mc1"].value = khi_v * xh_r
-            p["mc2"].value = khi_v * xl_r
-            p["mc3"].value = klo_v * xh_r
+            v["mc0"] = klo_v * xl_r
+            v["mc1"] = khi_v * xh_r
+            v["mc2"] = khi_v * xl_r
+            v["mc3"] = klo_v * xh_r
         if self.cutoff:
-            p["ub"].value = max(0.0, float(ub_scaled)) * (1 + CUTOFF_SLACK)
+            v["ub"] = max(0.0, float(ub_scaled)) * (1 + CUTOFF_SLACK)
         room = d.rho - d.va
         sc = abs(room) if abs(room) > 1e-12 else 1.0
         tg = float(np.trace(self._gram_g))
         vx_fac = float(np.trace(d.gram)) / tg if tg > 0 else 0.0  # s^2/|X|^2_P
-        p["c_lin"].value = 2.0 * d.keep * d.g / sc
-        p["c_quad"].value = d.keep * vx_fac / sc  # gram = B~'PB~ s^2/|X|^2_P
-        p["rhs"].value = room / sc
+        v["c_lin"] = 2.0 * d.keep * d.g / sc
+        v["c_quad"] = d.keep * vx_fac / sc  # gram = B~'PB~ s^2/|X|^2_P
+        v["rhs"] = room / sc
         e0 = d.e0 if (d.derived and d.alpha < d.e0) else 0.0
         if self.link:
             r = float(d.gram_m[0, 0] / d.gram_b[0, 0])
-            p["a1"].value = d.keep * d.alpha * r / sc
-            p["a2"].value = d.keep * d.beta * r / sc
-            p["a3"].value = d.keep * e0 * r / sc
+            v["a1"] = d.keep * d.alpha * r / sc
+            v["a2"] = d.keep * d.beta * r / sc
+            v["a3"] = d.keep * e0 * r / sc
         else:
             c_m = float(np.trace(d.gram_m) / np.trace(self._gram_mp)) if np.trace(
                 self._gram_mp) > 0 else 0.0  # 1/|X|^2_P
-            p["c_m"].value = c_m
-            p["a1"].value = d.keep * d.alpha / sc
-            p["a2"].value = d.keep * d.beta / sc
-            p["a3"].value = d.keep * e0 / sc
+            v["c_m"] = c_m
+            v["a1"] = d.keep * d.alpha / sc
+            v["a2"] = d.keep * d.beta / sc
+            v["a3"] = d.keep * e0 / sc
             near = np.where((k_lo <= 0) & (k_hi >= 0), 0.0, np.minimum(k_lo**2, k_hi**2))
-            lo2, hi2 = float(near.sum()), p["rad2"].value
+            lo2, hi2 = float(near.sum()), v["rad2"]
             eb, em = np.linalg.eigvalsh(self._gram_b), np.linalg.eigvalsh(self._gram_mp) * c_m
             t1lo, t1hi = max(eb[0], 0.0) * lo2, eb[-1] * hi2 * (1 + 1e-9)
             t2lo, t2hi = max(em[0], 0.0) * lo2, em[-1] * hi2 * (1 + 1e-9)
-            p["t1lo"].value, p["t1hi"].value = t1lo, t1hi
-            p["t2lo"].value, p["t2hi"].value = t2lo, t2hi
-            p["t12lo"].value, p["t12hi"].value = t1lo * t2lo, t1hi * t2hi
+            v["t1lo"], v["t1hi"] = t1lo, t1hi
+            v["t2lo"], v["t2hi"] = t2lo, t2hi
+            v["t12lo"], v["t12hi"] = t1lo * t2lo, t1hi * t2hi
 
-    def solve(self, objective=None, options: SolverOptions = NODE_SOLVER):
+    def solve(self, objective=None, options: SolverOptions = NODE_SOLVER,
+              want_gain: bool = False):
         """Solve with the box set by :meth:`set_box`. ``objective``: None (the cost) or
-        ``(j, sign)`` (minimise ``sign * vec(K)_j``). Returns (status, value, K)."""
+        ``(j, sign)`` (minimise ``sign * vec(K)_j``). Returns (status, value, K); K (the
+        relaxation's gain) only with ``want_gain`` (through cvxpy's unpacking), else None."""
         mn = self.m * self.n
         if objective is None:
-            self.p["c_cost"].value, self.p["d"].value = 1.0, np.zeros(mn)
+            self.vals["c_cost"], self.vals["d"] = 1.0, np.zeros(mn)
         else:
             j, sign = objective
-            self.p["c_cost"].value = 0.0
-            self.p["d"].value = float(sign) * np.eye(mn)[j]
+            self.vals["c_cost"] = 0.0
+            self.vals["d"] = float(sign) * np.eye(mn)[j]
         if not self._direct_tried:
             self._direct_tried = True
-            self._direct = _DirectClarabel.build(self.problem, self._params)
+            self._set_values()
+            self._direct = _RawClarabel.build(self.problem, self._params)
+        if self._direct is not None and not want_gain:
+            pvec = np.concatenate([np.ravel(self.vals[k]) for k in self._names])
+            return (*self._direct.status_value(pvec, options), None)
+        self._set_values()
         direct = self._direct
         pvec = np.concatenate([np.ravel(q.value) for q in self._params])
         run = None if direct is None else (lambda solver, settings:
@@ -358,6 +368,34 @@ class GainRelaxationProgram:
         out = solve(self.problem, options, run)
         gain = np.asarray(self.K.value) if out.status == "optimal" else None
         return out.status, (float(out.value) if out.status == "optimal" else np.nan), gain
+
+    def _set_values(self) -> None:
+        for k in self._names:
+            self.p[k].value = self.vals[k]
+
+
+class _RawClarabel(_DirectClarabel):
+    """:class:`~.lower_bound._DirectClarabel` that returns only the status and the optimal
+    value (no cvxpy unpacking of the variables: a branch-and-bound node needs neither)."""
+
+    def status_value(self, vec, options: SolverOptions) -> tuple[str, float]:
+        """Status (``optimal``, ``infeasible``, ``unknown``) and value over the Clarabel
+        attempts of ``options``, judged as :func:`~._solver.solve` judges them."""
+        solver = self.chain.solver
+        data, offset = self._data(np.asarray(vec, float))
+        for name, settings in options.attempts:
+            if name != cp.CLARABEL:
+                continue
+            try:
+                sol = solver.solve_via_data(data, False, False, dict(settings))
+            except (cp.error.SolverError, ArithmeticError, ValueError):
+                continue
+            st = solver.STATUS_MAP.get(str(sol.status))
+            if st == cp.OPTIMAL:
+                return "optimal", float(sol.obj_val) + offset
+            if st == cp.INFEASIBLE:
+                return "infeasible", float("nan")
+        return "unknown", float("nan")
 
 
 _PROGRAMS: dict[tuple, GainRelaxationProgram] = {}
@@ -376,6 +414,14 @@ def gain_relaxation_program(prob: P1Problem, cutoff: bool = True) -> GainRelaxat
             _PROGRAMS.clear()
         _PROGRAMS[key] = GainRelaxationProgram(prob, cutoff)
     return _PROGRAMS[key]
+
+
+def least_loss_bracket(prob: P1Problem) -> ReachableLoss:
+    """A cheap :func:`~.loss_reduction.reachable_loss` (about 15 ms instead of 0.15 s): the
+    split of the solver-free :func:`~.bandwidth.least_loss_split` and a coarser cell grid
+    (512 cells, 2 rounds of 16). ``eps_lower`` is as rigorous (every cell bound is a lower
+    bound of the loss on its cell); it is below the least loss by ~1e-7 instead of ~1e-11."""
+    return reachable_loss(prob, split=least_loss_split(prob), cells=512, refine=16, rounds=2)
 
 
 def _split_dimension(k_lo, k_hi, xl, xh) -> int:
@@ -403,7 +449,8 @@ def gain_relaxation_bound(problem: P1Problem, *, upper: float | None = None,
     upper : the cost of a feasible design (e.g. the DE design's J), or None. It is the
         cutoff and the reference of the gap; without it only the root is solved.
     instance : which instance of a batched problem.
-    loss : a precomputed :func:`~.loss_reduction.reachable_loss` for the instance.
+    loss : a precomputed :func:`~.loss_reduction.reachable_loss` for the instance
+        (default: :func:`least_loss_bracket`).
     target_gap : stop once ``(upper - bound)/upper <= target_gap``, in (0, 1).
     max_nodes : at most this many boxes are solved (>= 1).
     obbt : tighten the gain box at the root by minimising and maximising each entry.
@@ -428,7 +475,7 @@ def gain_relaxation_bound(problem: P1Problem, *, upper: float | None = None,
                          int(solves), float(root), time.perf_counter() - t0,
                          KEPT_CONSTRAINTS, loss, reason)
 
-    loss = loss if loss is not None else reachable_loss(prob)
+    loss = loss if loss is not None else least_loss_bracket(prob)
     if loss.status == UNREACHABLE:
         return result(np.inf, INFEASIBLE, reason=f"no feasible bandwidth split: {loss.reason}")
     if loss.status != REACHABLE:
@@ -546,7 +593,7 @@ def gain_relaxation_batch(problem: P1Problem, upper=None, *, target_gap: float =
         key = _loss_key(prob)
         try:
             if key not in losses:
-                losses[key] = reachable_loss(prob)
+                losses[key] = least_loss_bracket(prob)
             out.append(gain_relaxation_bound(prob, upper=ups[i], loss=losses[key],
                                              target_gap=target_gap, max_nodes=max_nodes,
                                              obbt=obbt))

@@ -194,7 +194,7 @@ def _printed_defined(prob: P1Problem, ev) -> tuple[bool, str]:
 
 
 def reachable_loss(problem: P1Problem, *, instance: int = 0, cells: int = 4096,
-                   refine: int = 64, rounds: int = 3) -> ReachableLoss:
+                   refine: int = 64, rounds: int = 3, split=None) -> ReachableLoss:
     """The least loss P1's bandwidth constraints allow, bracketed (module docstring).
 
     Parameters
@@ -205,6 +205,11 @@ def reachable_loss(problem: P1Problem, *, instance: int = 0, cells: int = 4096,
     refine : sub-cells per cell in each refinement round (only cells whose bound lies
         below the verified loss are refined).
     rounds : refinement rounds.
+    split : a precomputed :class:`~csc_analysis.bounds.bandwidth.SplitResult` for the
+        instance (e.g. the solver-free :func:`~csc_analysis.bounds.bandwidth.least_loss_split`)
+        used instead of :func:`~csc_analysis.bounds.bandwidth.optimal_split`; its split is
+        re-verified like any other candidate; ``eps_lower`` stays a valid lower end
+        whatever split is given (the split only decides which cells are refined).
 
     Raises
     ------
@@ -222,11 +227,13 @@ def reachable_loss(problem: P1Problem, *, instance: int = 0, cells: int = 4096,
     edges = np.linspace(0.0, w0, cells + 1)
     lb = _cell_bounds(prob, edges)
     candidates = []
-    split = optimal_split(prob, confirm=False, chernoff_points=0)
+    given = split is not None
+    split = split if given else optimal_split(prob, confirm=False, chernoff_points=0)
     if split.status == "optimal" and np.isfinite(split.w_u):
         got = _verified_split(prob, split.w_u)
         if got is not None:
-            candidates.append((*got, "bounds.bandwidth.optimal_split"))
+            candidates.append((*got, "the given split" if given
+                               else "bounds.bandwidth.optimal_split"))
     finite = np.isfinite(lb)
     if finite.any():  # the best grid node next to the best cell, as a second candidate
         i = int(np.argmin(lb))
