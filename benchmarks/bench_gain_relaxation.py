@@ -115,7 +115,12 @@ def grid(args) -> None:
         cg = np.array([(r[1] - r[3]) / r[1] for r in feas])
         print(f"convex bound's gap: max {np.nanmax(cg):.2%}, median {np.nanmedian(cg):.2%} "
               f"({t_cv / max(len(feas), 1) * 1e3:.1f} ms/point)")
-    worst = sorted(feas, key=lambda r: -r[2].gap)[:8]
+    unk = [r for r in feas if not np.isfinite(r[2].gap)]
+    print(f"no bound (root relaxation unsolved): {len(unk)}; boxes left unsolved in all: "
+          f"{sum(r[2].unsolved for r in rows)} of {sum(r[2].solves for r in rows)} solves")
+    for over, _, res, _ in unk[:4]:
+        print(f"  unsolved: {over}  {res.status}  {res.reason}")
+    worst = sorted(feas, key=lambda r: -np.nan_to_num(r[2].gap, nan=-1.0))[:8]
     for over, cost, res, _ in worst:
         print(f"  worst: {over}  gap {res.gap:6.2%}  root gap "
               f"{(cost - res.root_value) / cost:6.2%}  {res.nodes} nodes  "

@@ -25,6 +25,7 @@ from csc_analysis.bounds.gain_relaxation import (
     gain_relaxation_bound,
     gain_relaxation_program,
     least_loss_bracket,
+    p1c_input_interval,
 )
 from csc_analysis.bounds.global_model import gain_radius, reduced_data, state_intervals
 from csc_analysis.bounds.global_opt import certify_p1
@@ -119,6 +120,25 @@ def test_direct_value_agrees_with_cvxpy_unpacking():
     assert np.all(gain2 >= k_lo - 1e-7) and np.all(gain2 <= k_hi + 1e-7)
     program.problem.solve(solver="CLARABEL")  # cvxpy's whole path, no compiled map
     assert program.problem.value == pytest.approx(val, rel=1e-7)
+
+
+@pytest.mark.parametrize("over", [{}, {"control.rho": 0.99856155, "network.d_max_s": 0.070526}])
+def test_p1c_input_interval_holds_every_gain_meeting_theorem4(over):
+    prob, _ = _problem(over)
+    loss = reachable_loss(prob)
+    d = reduced_data(prob, loss.eps_min)
+    lo, hi = p1c_input_interval(d)
+    rng = np.random.default_rng(2)
+    r = min(gain_radius(d), prob.gain_bound)
+    k = rng.uniform(-r, r, (40000, 1, 3)) * rng.uniform(0, 1, (40000, 1, 1)) ** 2
+    ev = evaluate_designs(prob, k[None], np.full((1, k.shape[0]), loss.w_u),
+                          np.full((1, k.shape[0]), loss.w_d))
+    ok = ev.residuals["convergence"][0] <= 0  # P1c met (Theorem 4 at the estimate)
+    assert ok.sum() > 200 and (~ok).sum() > 200
+    u0 = (k[:, 0, :] @ d.x0)[ok]  # K X^_0 / |X^_0|
+    assert np.all(u0 >= lo[0]) and np.all(u0 <= hi[0])
+    assert np.min(u0) - lo[0] < 0.05 * (hi[0] - lo[0])  # and the interval is not loose
+    assert hi[0] - np.max(u0) < 0.05 * (hi[0] - lo[0])
 
 
 # -------------------------------------------------------------------- known answers

@@ -86,7 +86,7 @@ from ..errors import InvalidArgumentError
 from ..model.design import P1Problem
 from ..validation import check_in_range, check_positive_int
 from ..variants import closed_form
-from ._solver import TIGHT_CLARABEL, SolverOptions, solve
+from ._solver import DEFAULT_SOLVER, SolverOptions, solve
 from .bandwidth import least_loss_split
 from .global_model import INTERVAL_PAD, ReducedData, gain_radius, rate_floor, reduced_data
 from .loss_reduction import REACHABLE, UNREACHABLE, ReachableLoss, reachable_loss
@@ -105,9 +105,15 @@ KEPT_CONSTRAINTS: tuple[str, ...] = (
 )
 VALUE_MARGIN = 1e-6      # relative margin taken off each relaxation value (solver tolerance)
 CUTOFF_SLACK = 1e-7      # the cutoff J <= U (1 + CUTOFF_SLACK): robust to rounding
+WIDEN = 1e-2             # intervals handed to the program are widened by this (relative)
 OBBT_MARGIN = 1e-7       # relative (to the box width) margin on tightened gain bounds
-#: Clarabel, then Clarabel tightened (no SCS: an unsolved box keeps its parent's bound).
-NODE_SOLVER = SolverOptions(attempts=((cp.CLARABEL, {}), (cp.CLARABEL, TIGHT_CLARABEL)))
+#: Clarabel with its defaults, then with a shorter step and then a larger static
+#: regularisation: on the boxes the first attempt leaves "AlmostSolved", these finish about
+#: two in three (measured on the failures of two grid points). No SCS: an unsolved box keeps
+#: its parent's bound.
+NODE_SOLVER = SolverOptions(attempts=((cp.CLARABEL, {}),
+                                      (cp.CLARABEL, {"max_step_fraction": 0.9}),
+                                      (cp.CLARABEL, {"static_regularization_constant": 1e-7})))
 
 TARGET = "target"            # the gap to the upper bound reached
 NODE_LIMIT = "node_limit"    # the node budget ran out first: a valid, looser bound
@@ -124,7 +130,8 @@ class GainBound:
     ``gap = (upper - value) / upper`` against the given upper bound (NaN without one);
     ``eps`` is the loss the relaxation uses (the lower end of the least-loss bracket);
     ``nodes`` the boxes solved, ``solves`` every relaxation solved (bound tightening
-    included); ``root_value`` the first relaxation's bound (before tightening).
+    included), ``unsolved`` those the solver did not finish (such a box keeps its parent's
+    bound); ``root_value`` the first relaxation's bound (before tightening).
     """
 
     value: float
@@ -136,6 +143,7 @@ class GainBound:
     solves: int
     root_value: float
     seconds: float
+    unsolved: int
     kept_constraints: tuple[str, ...]
     loss: ReachableLoss | None
     reason: str = ""
@@ -144,12 +152,14 @@ class GainBound:
 
 def capped_intervals(a_t: np.ndarray, b_t: np.ndarray, keep: float, x0: np.ndarray,
                      k_lo: np.ndarray, k_hi: np.ndarray, horizon: int,
-                     x_cap: np.ndarray | None = None, u_cap: np.ndarray | None = None):
+                     x_cap: np.ndarray | None = None, u_cap: np.ndarray | None = None,
+                     u0_bounds: tuple[np.ndarray, np.ndarray] | None = None):
     """Interval bounds (lo, hi) of shape (N+1, n) on the states and (N, m) on the inputs of
     ``u_t = K x_t``, ``x_{t+1} = A~x_t + keep B~u_t`` for every K in [k_lo, k_hi] whose
     trajectory stays within the caps ``|x_t| <= x_cap[t]`` (N+1, n) and ``|u_t| <= u_cap``
-    (m,): interval arithmetic, intersected with the caps at every step (with infinite caps
-    it is :func:`~.global_model.state_intervals`). Widened by ``INTERVAL_PAD`` for rounding.
+    (m,) and ``u_0`` in ``u0_bounds`` (:func:`p1c_input_interval`): interval arithmetic,
+    intersected with the caps at every step (with infinite caps it is
+    :func:`~.global_model.state_intervals`). Widened by ``INTERVAL_PAD`` for rounding.
     """
     n, m = a_t.shape[0], b_t.shape[1]
     x_cap = np.full((horizon + 1, n), np.inf) if x_cap is None else x_cap
@@ -162,6 +172,8 @@ def capped_intervals(a_t: np.ndarray, b_t: np.ndarray, keep: float, x0: np.ndarr
         ul, uh = prods.min(axis=0).sum(axis=1), prods.max(axis=0).sum(axis=1)
         pad = INTERVAL_PAD * (np.abs(ul) + np.abs(uh))
         ul, uh = np.maximum(ul - pad, -u_cap), np.minimum(uh + pad, u_cap)
+        if t == 0 and u0_bounds is not None:
+            ul, uh = np.maximum(ul, u0_bounds[0]), np.minimum(uh, u0_bounds[1])
         ul_all.append(ul)
         uh_all.append(uh)
         lo = (np.minimum(a_t * xl[t], a_t * xh[t]).sum(axis=1)
@@ -172,6 +184,31 @@ def capped_intervals(a_t: np.ndarray, b_t: np.ndarray, keep: float, x0: np.ndarr
         xl.append(np.maximum(lo - pad, -x_cap[t + 1]))
         xh.append(np.minimum(hi + pad, x_cap[t + 1]))
     return np.array(xl), np.array(xh), np.array(ul_all), np.array(uh_all)
+
+
+def p1c_input_interval(d: ReducedData) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds on the scaled first input ``u_0 = K X^_0/s`` that ``P1c`` implies for every
+    gain: with ``F_e >= f_0`` (:func:`~.global_model.fe_floor`) and ``Tr(K'M'PMK) >=
+    u_0'M'PMu_0/|X^_0|^2`` (``KK' >= KXX'K'/|X|^2``), P1c gives ``keep (2 g'u + u'Hu) <=
+    rho - va`` with ``H = G + f_0 M'PM/|X|^2_P`` (scaled as :func:`reduced_data`), an
+    ellipsoid ``(u - c)'H(u - c) <= e`` (c = -H^-1 g), hence ``|u_i - c_i| <= sqrt(e
+    (H^-1)_ii)``. Infinite where H is singular; an empty interval (lo > hi) where P1c
+    cannot hold."""
+    from .global_model import fe_floor
+
+    m = d.g.size
+    h = d.gram + fe_floor(d) * d.gram_m
+    w = np.linalg.eigvalsh(0.5 * (h + h.T))
+    if not d.keep > 0 or w[0] <= 1e-12 * max(1.0, float(w[-1])):
+        return np.full(m, -np.inf), np.full(m, np.inf)
+    h_inv = np.linalg.inv(h)
+    c = -h_inv @ d.g
+    e = (d.rho - d.va) / d.keep + float(d.g @ h_inv @ d.g)
+    if e < 0:
+        return np.full(m, 1.0), np.full(m, -1.0)
+    r = np.sqrt(e * np.diag(h_inv))
+    pad = 1e-9 * (np.abs(c) + r) + 1e-15
+    return c - r - pad, c + r + pad
 
 
 def _cap_from(weight: np.ndarray, budget: float) -> np.ndarray:
@@ -424,6 +461,12 @@ def least_loss_bracket(prob: P1Problem) -> ReachableLoss:
     return reachable_loss(prob, split=least_loss_split(prob), cells=512, refine=16, rounds=2)
 
 
+def _widen(lo, hi, factor: float):
+    """[lo, hi] widened by ``factor`` times its width (and 1e-9) on each side."""
+    w = factor * (hi - lo) + 1e-9
+    return lo - w, hi + w
+
+
 def _split_dimension(k_lo, k_hi, xl, xh) -> int:
     """Index (row-major) of the widest scaled gain entry: width times the largest |x_{t,j}|
     (t < N) it multiplies."""
@@ -468,11 +511,12 @@ def gain_relaxation_bound(problem: P1Problem, *, upper: float | None = None,
     prob = problem.instance(instance) if problem.n_instances > 1 else problem
     ub = float(upper) if upper is not None and np.isfinite(upper) and upper > 0 else np.inf
     nan = float("nan")
+    solves = unsolved = 0
 
-    def result(value, status, eps=nan, nodes=0, solves=0, root=nan, reason=""):
+    def result(value, status, eps=nan, nodes=0, n_solves=0, root=nan, reason=""):
         gap = (ub - value) / ub if np.isfinite(ub) and np.isfinite(value) else nan
         return GainBound(float(value), status, float(gap), float(ub), float(eps), int(nodes),
-                         int(solves), float(root), time.perf_counter() - t0,
+                         int(n_solves), float(root), time.perf_counter() - t0, unsolved,
                          KEPT_CONSTRAINTS, loss, reason)
 
     loss = loss if loss is not None else least_loss_bracket(prob)
@@ -495,18 +539,30 @@ def gain_relaxation_bound(problem: P1Problem, *, upper: float | None = None,
     k_lo = np.full((prob.n_inputs, prob.n_states), -half)
     k_hi = -k_lo
     x_cap, u_cap = cost_caps(prob, d, ub_s)
+    u0_iv = p1c_input_interval(d)
     program = gain_relaxation_program(prob, cutoff=np.isfinite(ub))
-    solves = 0
 
     def relax(lo, hi, objective=None):
-        nonlocal solves
+        nonlocal solves, unsolved
         xl, xh, ul, uh = capped_intervals(prob.a_tilde, prob.b_tilde, d.keep, d.x0, lo, hi,
-                                          prob.horizon, x_cap, u_cap)
+                                          prob.horizon, x_cap, u_cap, u0_iv)
         if np.any(xl > xh) or np.any(ul > uh):  # the caps exclude every trajectory
             return "infeasible", np.inf, None, (xl, xh)
-        program.set_box(d, lo, hi, radius, xl, xh, ul, uh, ub_s)
-        solves += 1
-        st, val, gain = program.solve(objective)
+        # the program gets the intervals slightly widened: u_0's (and so x_1's) is tangent
+        # to P1c, a degenerate pair of active constraints for the solver where P1c binds.
+        # A box the solver does not finish is retried with wider intervals (still valid
+        # bounds, a slightly looser relaxation); the root also with SCS (DEFAULT_SOLVER).
+        root = solves == 0 and objective is None
+        for widen in (WIDEN, 5 * WIDEN) + ((0.0, 20 * WIDEN) if root else ()):
+            program.set_box(d, lo, hi, radius, *_widen(xl, xh, widen), *_widen(ul, uh, widen),
+                            ub_s)
+            solves += 1
+            st, val, gain = program.solve(objective)
+            if st != "unknown":
+                break
+        if st == "unknown" and root:
+            st, val, gain = program.solve(objective, DEFAULT_SOLVER, want_gain=True)
+        unsolved += st == "unknown"
         return st, val, gain, (xl, xh)
 
     st, val, _, iv = relax(k_lo, k_hi)
@@ -600,5 +656,5 @@ def gain_relaxation_batch(problem: P1Problem, upper=None, *, target_gap: float =
         except InvalidArgumentError as exc:
             out.append(GainBound(float("nan"), UNKNOWN, float("nan"), float(ups[i]),
                                  float("nan"), 0, 0, float("nan"), time.perf_counter() - t0,
-                                 KEPT_CONSTRAINTS, None, str(exc)))
+                                 0, KEPT_CONSTRAINTS, None, str(exc)))
     return out
