@@ -28,6 +28,7 @@ from csc_analysis.bounds.gain_relaxation import (
     gain_relaxation_batch,
     gain_relaxation_bound,
 )
+from csc_analysis.bounds.global_opt import certify_p1
 from csc_analysis.bounds.lower_bound import p1_lower_bound, relaxation_program
 from csc_analysis.model.design import P1Problem
 from csc_analysis.optimize import solve_p1
@@ -120,11 +121,18 @@ def grid(args) -> None:
           f"{sum(r[2].unsolved for r in rows)} of {sum(r[2].solves for r in rows)} solves")
     for over, _, res, _ in unk[:4]:
         print(f"  unsolved: {over}  {res.status}  {res.reason}")
-    worst = sorted(feas, key=lambda r: -np.nan_to_num(r[2].gap, nan=-1.0))[:8]
+    worst = sorted(feas, key=lambda r: -np.nan_to_num(r[2].gap, nan=-1.0))[:args.worst]
+    print(f"the {len(worst)} largest gaps, with SCIP's verified bracket (certify_p1, gap "
+          f"1e-3, 20 s) to tell DE's own distance to the optimum from the bound's looseness:")
     for over, cost, res, _ in worst:
-        print(f"  worst: {over}  gap {res.gap:6.2%}  root gap "
-              f"{(cost - res.root_value) / cost:6.2%}  {res.nodes} nodes  "
-              f"{res.seconds * 1e3:.0f} ms  {res.status}")
+        prob = P1Problem.from_scenario(sc.with_overrides(over))
+        cert = certify_p1(prob, gap=1e-3, time_limit_s=20, cross_check=False)
+        vs_opt = (cert.upper - res.value) / cert.upper
+        print(f"  {over}  gap {res.gap:6.2%} (root {(cost - res.root_value) / cost:6.2%}, "
+              f"{res.nodes} nodes, {res.seconds * 1e3:.0f} ms, {res.status}); J_DE "
+              f"{cost:.7g}, SCIP [{cert.lower:.7g}, {cert.upper:.7g}] ({cert.status}): DE "
+              f"{(cost - cert.upper) / cert.upper:+.2%} above the optimum, bound "
+              f"{vs_opt:6.2%} below the verified design", flush=True)
 
 
 def main() -> None:
@@ -135,6 +143,7 @@ def main() -> None:
     ap.add_argument("--max-nodes", type=int, default=64)
     ap.add_argument("--no-obbt", action="store_true")
     ap.add_argument("--convex", action="store_true", help="also the convex bound's gaps")
+    ap.add_argument("--worst", type=int, default=8, help="certify the N largest gaps")
     args = ap.parse_args()
     {"table2": table2, "grid": grid}[args.mode](args)
 

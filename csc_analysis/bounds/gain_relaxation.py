@@ -54,23 +54,39 @@ map of :class:`~.lower_bound._DirectClarabel` for every box. Each node value is 
 solver's optimum less :data:`VALUE_MARGIN` relative (its tolerance); a pruned-as-infeasible
 box rests on Clarabel's infeasibility certificate, as in :mod:`.lower_bound`.
 
-**Bound tightening** (valid for the same reason as the cutoff): at the root, each gain
-entry is minimised and maximised over the relaxation with the cutoff (``obbt``); the box
-shrinks to those values (less a margin), the intervals are recomputed and the root is
-solved again. Measured in ``benchmarks/bench_gain_relaxation.py``.
+**Bound tightening** (valid for the same reasons): ``u_0 = K X^_0/s`` is confined by P1c
+itself to an interval (:func:`p1c_input_interval`), which enters the propagation of x_1 and
+so of every later state; this alone took the root gap at Table II from 3.8 % to 3.2 % and
+at (rho, D_c,max, r) = (0.99945, 0.085 s, 6) from 10.7 % to 8.1 %. Optionally (``obbt``)
+each gain entry is minimised and maximised over the root relaxation with the cutoff and
+the box shrunk to those values (less a margin); measured at the hard points below it buys
+nothing (same gap, a few more solves), so it is off by default. The intervals handed to the
+program are widened by :data:`WIDEN` of their width (u_0's is tangent to P1c, a degenerate
+pair of active constraints), and a box the solver does not finish is retried with wider
+intervals and other Clarabel settings (:data:`NODE_SOLVER`); if it still fails it keeps its
+parent's bound.
 
 **Branch and bound** (:func:`gain_relaxation_bound`): best first; a box is split at the
 middle of its widest *scaled* gain dimension (width times the largest |x_{t,j}| it
 multiplies); a child's bound is the larger of its own and its parent's; it stops when
 ``(U - LB)/U <= target_gap`` or after ``max_nodes`` relaxations.
 
-**Where it is still loose.** At points where P1c binds hard (rho a little above the
-gain-independent floor, r = 6) the optimum uses large gains on the small components of X^_0
-(e.g. K = (-0.02, -1.85, -3.38) at rho = 0.99856, D_c,max = 0.0705 s, r = 6), so the
-box stays wide in (K_2, K_3), the state intervals stay wide after a few steps and the
-envelopes let u_t move almost freely: the root relaxation loses 16.6 % there (SCIP's own
-root, with its cuts and bound tightening, loses 11.2 %), and reaching 10 % takes about
-two hundred boxes. The figures over the report's grid are in ``benchmarks/README.md``.
+**Measured** (``benchmarks/bench_gain_relaxation.py``, figures in ``benchmarks/README.md``):
+Table II 3.2 % below the DE design at the root (one solve, ~4 ms; the free-input bound of
+:mod:`.lower_bound` is 22.8 % below). Over the report's default grid (2,000 points, DE costs
+as upper bounds, ``max_nodes = 64``) the gap to DE has median 5.4 %, 90th percentile 9.2 %,
+and 32 of the 1,520 DE-feasible points stay above 10 %, at most 29.8 %. **Those are mostly
+DE's own distance to the optimum**, not the bound's: SCIP's verified bracket puts the DE
+design 13-37 % above the global optimum at 6 of the 10 worst points (there no valid bound
+can be within 10 % of J_DE), and the bound 3.7-8.7 % below the verified design. Where the
+bound itself is loose -- rho just above Theorem 4's gain-independent floor, e.g.
+(0.99817, 0.098 s, 6): room rho - va = 1.1e-4, the optimum uses large gains on the small
+components of X^_0, the box stays wide in (K_2, K_3), the state intervals stay wide after
+a few steps and the envelopes let u_t move almost freely -- the root relaxation is 22 %
+below the optimum, 64 boxes reach 16.7 %, and 117 boxes (~1 s) reach 10 % (with the
+verified optimum as upper bound; 139 boxes at (0.99702, 0.094 s, 5)). So a convex
+relaxation per box does reach 10 % of J* at those points, but not at the cost of one DE
+design: 10 % everywhere against J* costs ~1 s at the hardest points.
 """
 
 from __future__ import annotations
@@ -483,7 +499,7 @@ def _check_args(target_gap, max_nodes):
 def gain_relaxation_bound(problem: P1Problem, *, upper: float | None = None,
                           instance: int = 0, loss: ReachableLoss | None = None,
                           target_gap: float = 0.1, max_nodes: int = 64,
-                          obbt: bool = True) -> GainBound:
+                          obbt: bool = False) -> GainBound:
     """A lower bound on J* of P1 by the branched McCormick relaxation (module docstring).
 
     Parameters
@@ -496,7 +512,8 @@ def gain_relaxation_bound(problem: P1Problem, *, upper: float | None = None,
         (default: :func:`least_loss_bracket`).
     target_gap : stop once ``(upper - bound)/upper <= target_gap``, in (0, 1).
     max_nodes : at most this many boxes are solved (>= 1).
-    obbt : tighten the gain box at the root by minimising and maximising each entry.
+    obbt : tighten the gain box at the root by minimising and maximising each entry (off
+        by default: measured, it buys nothing, ``benchmarks/README.md``).
 
     Raises
     ------
@@ -625,14 +642,18 @@ def _loss_key(prob: P1Problem) -> tuple:
     return (prob.variant, *(float(np.asarray(a, float).ravel()[0]) for a in arrays))
 
 
+_BRACKETS: dict[tuple, ReachableLoss] = {}
+
+
 def gain_relaxation_batch(problem: P1Problem, upper=None, *, target_gap: float = 0.1,
-                          max_nodes: int = 64, obbt: bool = True) -> list[GainBound]:
+                          max_nodes: int = 64, obbt: bool = False) -> list[GainBound]:
     """:func:`gain_relaxation_bound` for every instance of ``problem``.
 
     ``upper``: None or one upper bound per instance (e.g. the DE costs; non-finite entries
     mean none). The least-loss bracket is computed once per distinct bandwidth setting
     (instances that differ only in rho, the plant or r's quantizer share it when their
-    arrival rate is the same). An instance that raises (the printed variant where it is
+    arrival rate is the same), and kept per process across calls (the sweep calls this per
+    chunk). An instance that raises (the printed variant where it is
     undefined) gets status ``unknown`` with the message as ``reason``.
     """
     target_gap, max_nodes = _check_args(target_gap, max_nodes)
@@ -641,7 +662,7 @@ def gain_relaxation_batch(problem: P1Problem, upper=None, *, target_gap: float =
     if ups.size != i_n:
         raise InvalidArgumentError(f"upper must have one entry per instance ({i_n}), got "
                                    f"{ups.size}")
-    losses: dict[tuple, ReachableLoss | str] = {}
+    losses = _BRACKETS
     out = []
     for i in range(i_n):
         t0 = time.perf_counter()
@@ -649,6 +670,8 @@ def gain_relaxation_batch(problem: P1Problem, upper=None, *, target_gap: float =
         key = _loss_key(prob)
         try:
             if key not in losses:
+                if len(losses) > 4096:
+                    losses.clear()
                 losses[key] = least_loss_bracket(prob)
             out.append(gain_relaxation_bound(prob, upper=ups[i], loss=losses[key],
                                              target_gap=target_gap, max_nodes=max_nodes,
