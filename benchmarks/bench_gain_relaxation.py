@@ -11,8 +11,11 @@ Modes (``python benchmarks/bench_gain_relaxation.py MODE``; run with ``nice -n 1
             :func:`~csc_analysis.bounds.gain_relaxation.gain_relaxation_batch` with the DE
             costs as upper bounds: the distribution of the gaps, nodes and per-point times,
             the points above the target, and the convex bound's gaps for comparison.
-            ``--max-nodes`` and ``--target`` set the branch and bound; ``--no-obbt`` switches
-            the root bound tightening off.
+            ``--max-nodes`` and ``--target`` set the branch and bound; ``--obbt`` switches
+            the root bound tightening of the gain box on.
+``hard``    the points where the bound itself is loosest (rho just above Theorem 4's floor),
+            with SCIP's verified design cost (``certify_p1``) as upper bound: gap to it for
+            64 and 256 boxes, bound tightening on and off.
 """
 
 from __future__ import annotations
@@ -83,7 +86,7 @@ def grid(args) -> None:
         cost = np.array([d.cost if d.feasible else np.nan for d in des])
         t0 = time.perf_counter()
         out = gain_relaxation_batch(prob, cost, target_gap=args.target,
-                                    max_nodes=args.max_nodes, obbt=not args.no_obbt)
+                                    max_nodes=args.max_nodes, obbt=args.obbt)
         t_lb += time.perf_counter() - t0
         for i, res in enumerate(out):
             conv = np.nan
@@ -102,6 +105,13 @@ def grid(args) -> None:
     secs = np.array([r[2].seconds for r in rows])
     n_inf = sum(r[2].status == INFEASIBLE for r in rows)
     print(f"points: {len(rows)}; DE feasible: {len(feas)}; bound says infeasible: {n_inf}")
+    why: dict[str, int] = {}
+    for r in rows:
+        if r[2].status == INFEASIBLE:
+            k = r[2].reason.split("(")[0].split(":")[0].strip()
+            why[k] = why.get(k, 0) + 1
+    for k, v in why.items():
+        print(f"  infeasible because {k}: {v}")
     print(f"gap vs DE over the DE-feasible points: max {np.nanmax(gaps):.2%}, median "
           f"{np.nanmedian(gaps):.2%}, 90th percentile {np.nanpercentile(gaps, 90):.2%}; "
           f"above {args.target:.0%}: {int(np.sum(gaps > args.target))}; not finite: "
@@ -135,17 +145,35 @@ def grid(args) -> None:
               f"{vs_opt:6.2%} below the verified design", flush=True)
 
 
+HARD = ({"control.rho": 0.99816702, "network.d_max_s": 0.097895, "sensing.bits": 6},
+        {"control.rho": 0.99702365, "network.d_max_s": 0.093684, "sensing.bits": 5})
+
+
+def hard(args) -> None:
+    for over in HARD:
+        prob = P1Problem.from_scenario(table2_scenario().with_overrides(over))
+        cert = certify_p1(prob, gap=1e-3, time_limit_s=30, cross_check=False)
+        print(f"{over}: SCIP [{cert.lower:.7g}, {cert.upper:.7g}] ({cert.status})", flush=True)
+        for nodes in (64, 256):
+            for obbt in (True, False):
+                res = gain_relaxation_bound(prob, upper=cert.upper, max_nodes=nodes,
+                                            obbt=obbt, target_gap=args.target)
+                print(f"  max_nodes {nodes:4d} obbt {obbt!s:<5}: gap to the verified design "
+                      f"{res.gap:6.2%} ({res.status}), {res.nodes} boxes, {res.solves} "
+                      f"solves, {res.seconds:.2f} s", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("mode", choices=("table2", "grid"))
+    ap.add_argument("mode", choices=("table2", "grid", "hard"))
     ap.add_argument("--fast", action="store_true")
     ap.add_argument("--target", type=float, default=0.1)
     ap.add_argument("--max-nodes", type=int, default=64)
-    ap.add_argument("--no-obbt", action="store_true")
+    ap.add_argument("--obbt", action="store_true")
     ap.add_argument("--convex", action="store_true", help="also the convex bound's gaps")
     ap.add_argument("--worst", type=int, default=8, help="certify the N largest gaps")
     args = ap.parse_args()
-    {"table2": table2, "grid": grid}[args.mode](args)
+    {"table2": table2, "grid": grid, "hard": hard}[args.mode](args)
 
 
 if __name__ == "__main__":
