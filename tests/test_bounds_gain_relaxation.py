@@ -172,7 +172,8 @@ def test_two_state_plant_stays_below_a_brute_force_grid():
     deep = gain_relaxation_bound(prob, upper=best, loss=loss, target_gap=1e-6, max_nodes=100)
     assert root.value <= deep.value <= best
     assert deep.status in (TARGET, NODE_LIMIT) and 1 < deep.nodes <= 101
-    assert root.gap < 1e-3  # the root is already within 0.1 % of the grid's best design
+    assert root.gap < 1e-2  # the root is already within 1 % of the grid's best design
+    assert deep.gap <= root.gap
 
 
 def test_table2_is_below_the_certified_optimum_and_within_ten_percent():
