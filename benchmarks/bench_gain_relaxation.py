@@ -1,5 +1,5 @@
-"""Benchmarks of the branched McCormick bound (bounds/gain_relaxation.py); figures in
-benchmarks/README.md.
+"""Benchmarks of the branched McCormick bound (bounds/gain_branch.py, gain_relaxation.py);
+figures in benchmarks/README.md.
 
 Modes (``python benchmarks/bench_gain_relaxation.py MODE``; run with ``nice -n 10``):
 
@@ -8,7 +8,7 @@ Modes (``python benchmarks/bench_gain_relaxation.py MODE``; run with ``nice -n 1
 ``grid``    the report's default main grid (csc_analysis.report.build.default_grids: 20 rho
             x 20 D_c,max x 5 r = 2,000 points; ``--fast``: the CI grid, 3 x 3 x 3): DE per
             chunk of 32 points (as the sweep runs it), then
-            :func:`~csc_analysis.bounds.gain_relaxation.gain_relaxation_batch` with the DE
+            :func:`~csc_analysis.bounds.gain_branch.gain_relaxation_batch` with the DE
             costs as upper bounds: the distribution of the gaps, nodes and per-point times,
             the points above the target, and the convex bound's gaps for comparison.
             ``--max-nodes`` and ``--target`` set the branch and bound; ``--obbt`` switches
@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 from csc_analysis.bounds.bandwidth import least_loss_split
-from csc_analysis.bounds.gain_relaxation import (
+from csc_analysis.bounds.gain_branch import (
     INFEASIBLE,
     gain_relaxation_batch,
     gain_relaxation_bound,
