@@ -1,8 +1,9 @@
 """The McCormick relaxation of P1 on a box of gains: u_t = K x_t kept through envelopes.
 
-The bound of :mod:`.lower_bound` frees the input sequence and loses 5-23 % against the DE
-design. This relaxation keeps the static gain through McCormick envelopes on a box of
-gains; :mod:`.gain_branch` branches on K with it.
+The bound of :mod:`.lower_bound` frees the input sequence and loses 22.8 % against the DE
+design at Table II (median 7.8 %, up to 31 % over the report's grid). This relaxation keeps
+the static gain through McCormick envelopes on a box of gains; :mod:`.gain_branch` branches
+on K with it.
 
 **What is relaxed.** :mod:`.loss_reduction` shows ``P1 = V(eps_min)`` with
 ``V(eps) = min_K {J(K, eps) : P1c(K, eps), K in the box}`` nondecreasing in eps (the
