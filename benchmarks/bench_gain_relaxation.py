@@ -168,7 +168,7 @@ def main() -> None:
     ap.add_argument("mode", choices=("table2", "grid", "hard"))
     ap.add_argument("--fast", action="store_true")
     ap.add_argument("--target", type=float, default=0.1)
-    ap.add_argument("--max-nodes", type=int, default=64)
+    ap.add_argument("--max-nodes", type=int, default=256)
     ap.add_argument("--obbt", action="store_true")
     ap.add_argument("--convex", action="store_true", help="also the convex bound's gaps")
     ap.add_argument("--worst", type=int, default=8, help="certify the N largest gaps")

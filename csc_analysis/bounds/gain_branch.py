@@ -13,19 +13,18 @@ multiplies); a child's bound is the larger of its own and its parent's; it stops
 **Measured** (``benchmarks/bench_gain_relaxation.py``, figures in ``benchmarks/README.md``):
 Table II 3.2 % below the DE design at the root (one solve, ~4 ms; the free-input bound of
 :mod:`.lower_bound` is 22.8 % below). Over the report's default grid (2,000 points, DE costs
-as upper bounds, ``max_nodes = 64``) the gap to DE has median 5.4 %, 90th percentile 9.3 %,
-and 32 of the 1,520 DE-feasible points stay above 10 %, at most 29.2 %. **Those are mostly
-DE's own distance to the optimum**, not the bound's: SCIP's verified bracket puts the DE
-design 13-37 % above the global optimum at 6 of the 10 worst points (there no valid bound
-can be within 10 % of J_DE), and the bound 3.4-8.7 % below the verified design. Where the
-bound itself is loose -- rho just above Theorem 4's gain-independent floor, e.g.
-(0.99817, 0.098 s, 6): room rho - va = 1.1e-4, the optimum uses large gains on the small
-components of X^_0, the box stays wide in (K_2, K_3), the state intervals stay wide after
-a few steps and the envelopes let u_t move almost freely -- the root relaxation is 22 %
-below the optimum, 64 boxes reach 16.7 %, and 119 boxes (0.4 s) reach 10 % (with the
-verified optimum as upper bound; 133 boxes at (0.99702, 0.094 s, 5)). So a convex
-relaxation per box does reach 10 % of J* at those points, but not at the cost of one DE
-design: 10 % everywhere against J* costs ~0.5 s at the hardest points.
+as upper bounds, ``max_nodes = 256``) the gap to DE has median 5.4 %, 90th percentile 9.3 %,
+and 7 of the 1,520 DE-feasible points stay above 10 %, at most 28.0 %: **at those seven it
+is DE's own distance to the optimum**, not the bound's: SCIP's verified bracket puts the DE
+design 6.6-36.5 % above the global optimum there (no valid bound can be within 10 % of
+J_DE), and the bound 1.8-7.5 % below the verified design. The bound itself is loosest where
+rho is just above Theorem 4's gain-independent floor, e.g. (0.99817, 0.098 s, 6): room
+rho - va = 1.1e-4, the optimum uses large gains on the small components of X^_0, the box
+stays wide in (K_2, K_3), the state intervals stay wide after a few steps and the envelopes
+let u_t move almost freely: the root relaxation is 22 % below the optimum, 64 boxes reach
+16.7 % and 119 boxes (0.4 s) 10 % (133 boxes at (0.99702, 0.094 s, 5)). So 10 % of J* is
+reached everywhere checked, at ~4 ms (one relaxation) at 88 % of the feasible points and up
+to ~0.9 s at the hardest; the mean is ~22 ms per point.
 """
 
 from __future__ import annotations
@@ -118,7 +117,7 @@ def _check_args(target_gap, max_nodes):
 
 def gain_relaxation_bound(problem: P1Problem, *, upper: float | None = None,
                           instance: int = 0, loss: ReachableLoss | None = None,
-                          target_gap: float = 0.1, max_nodes: int = 64,
+                          target_gap: float = 0.1, max_nodes: int = 256,
                           obbt: bool = False) -> GainBound:
     """A lower bound on J* of P1 by the branched McCormick relaxation (module docstring).
 
@@ -266,7 +265,7 @@ _BRACKETS: dict[tuple, ReachableLoss] = {}
 
 
 def gain_relaxation_batch(problem: P1Problem, upper=None, *, target_gap: float = 0.1,
-                          max_nodes: int = 64, obbt: bool = False) -> list[GainBound]:
+                          max_nodes: int = 256, obbt: bool = False) -> list[GainBound]:
     """:func:`gain_relaxation_bound` for every instance of ``problem``.
 
     ``upper``: None or one upper bound per instance (e.g. the DE costs; non-finite entries
