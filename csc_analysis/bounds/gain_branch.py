@@ -22,9 +22,10 @@ rho is just above Theorem 4's gain-independent floor, e.g. (0.99817, 0.098 s, 6)
 rho - va = 1.1e-4, the optimum uses large gains on the small components of X^_0, the box
 stays wide in (K_2, K_3), the state intervals stay wide after a few steps and the envelopes
 let u_t move almost freely: the root relaxation is 22 % below the optimum, 64 boxes reach
-16.7 % and 119 boxes (0.4 s) 10 % (133 boxes at (0.99702, 0.094 s, 5)). So 10 % of J* is
-reached everywhere checked, at ~4 ms (one relaxation) at 88 % of the feasible points and up
-to ~0.9 s at the hardest; the mean is ~22 ms per point.
+16.7 % and 119 boxes (0.4 s) 10 % (133 boxes at (0.99702, 0.094 s, 5)). So the bound is
+within 10 % of J* at every point of the grid (LB <= J* <= J_DE: within 10 % of J_DE implies
+within 10 % of J*; the seven against SCIP's design), at ~4 ms (one relaxation) at 88 % of
+the feasible points and up to ~0.9 s at the hardest; the mean is ~22 ms per point.
 """
 
 from __future__ import annotations
