@@ -68,7 +68,7 @@ class GainBound:
 
     ``gap = (upper - value) / upper`` against the given upper bound (NaN without one);
     ``eps`` is the loss the relaxation uses (the lower end of the least-loss bracket);
-    ``nodes`` the boxes solved, ``solves`` every relaxation solved (bound tightening
+    ``nodes`` the boxes visited, ``solves`` every relaxation solved (retries and bound tightening
     included), ``unsolved`` those the solver did not finish (such a box keeps its parent's
     bound); ``root_value`` the first relaxation's bound (before tightening).
     """
