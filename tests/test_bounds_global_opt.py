@@ -281,7 +281,7 @@ def test_time_limit_gives_a_valid_bracket():
 def test_time_limit_before_any_bound_reports_no_bound():
     # a limit far shorter than SCIP's presolve: SCIP's "minus infinity" (-1e20 scaled) must
     # not come back as a finite number; the bracket is then (-inf, J of a verified design]
-    prob, sc = _problem({"network.d_max_s": 0.06})
+    prob, _ = _problem({"network.d_max_s": 0.06})
     res = certify_p1(prob, time_limit_s=1e-6, cross_check=False)
     assert res.status == TIME_LIMIT
     assert res.lower == -np.inf or res.lower >= 0.0
