@@ -374,10 +374,17 @@ class _RawClarabel(_DirectClarabel):
         """Status (``optimal``, ``infeasible``, ``unknown``) and value over the Clarabel
         attempts of ``options``, judged as :func:`~._solver.solve` judges them."""
         solver = self.chain.solver
-        data, offset = self._data(np.asarray(vec, float))
+        data = offset = None
         for name, settings in options.attempts:
             if name != cp.CLARABEL:
                 continue
+            fast = self.solve_fast(vec, settings, want_values=False)
+            if fast is not None:
+                if fast[0] != "unknown":
+                    return fast[0], fast[1]
+                continue
+            if data is None:
+                data, offset = self._data(np.asarray(vec, float))
             try:
                 sol = solver.solve_via_data(data, False, False, dict(settings))
             except (cp.error.SolverError, ArithmeticError, ValueError):

@@ -283,7 +283,7 @@ class RelaxationProgram:
             # the first attempt straight through Clarabel; a status other than solved or
             # infeasible falls through to every attempt of ``options`` (the same judgement)
             fast = direct.solve_fast(pvec, options.attempts[0][1])
-            if fast is not None:
+            if fast is not None and fast[0] != "unknown":
                 status, value, reason, sol = fast
                 if status == "optimal":
                     self.solution = {"x": sol[self.x], "v": sol[self.v],
@@ -378,9 +378,9 @@ class _DirectClarabel:
             for p, v in zip(params, saved, strict=True):
                 p.value = v
 
-    def _fast_setup(self, settings: dict) -> bool:
-        """Cones, settings, the upper-triangle part of P's pattern and the variables'
-        offsets in Clarabel's x (from the last cone-stuffing inverse data), once."""
+    def _fast_setup(self) -> bool:
+        """Cones, the upper-triangle part of P's pattern and the variables' offsets in
+        Clarabel's x (from the last cone-stuffing inverse data), once."""
         if getattr(self, "_fast", None) is not None:
             return self._fast is not False
         from cvxpy.reductions.inverse_data import InverseData
@@ -396,56 +396,65 @@ class _DirectClarabel:
             counts = np.bincount(cols[upper], minlength=shape[1])
             self._fast = {
                 "cones": dims_to_solver_cones(self.data["dims"]),
-                "settings": self.chain.solver.parse_solver_opts(False, dict(settings)),
                 "status": self.chain.solver.STATUS_MAP,
                 "upper": upper,
                 "p_pattern": (indices[upper], np.concatenate([[0], np.cumsum(counts)]),
                               shape),
                 "offsets": {v: (maps[-1].var_offsets[v.id], v.shape)
                             for v in self.problem.variables()},
-                "key": repr(sorted(settings.items())),
+                "settings": {},
             }
         except (AttributeError, IndexError, KeyError, TypeError, ValueError):
             self._fast = False
         return self._fast is not False
 
-    def solve_fast(self, vec, settings: dict) -> tuple[str, float, str, dict] | None:
+    def solve_fast(self, vec, settings: dict,
+                   want_values: bool = True) -> tuple[str, float, str, dict] | None:
         """One Clarabel solve on the mapped data, without cvxpy's solve path.
 
-        Returns ``("optimal", value, reason, values)`` when Clarabel reports *solved*
-        (``values``: each variable's value, from Clarabel's x through the cone-stuffing
-        offsets;
-        ``value`` = Clarabel's primal objective + cvxpy's offset, as cvxpy reports it),
-        ``("infeasible", nan, reason, {})`` when it reports *primal infeasible*, and None for
-        any other status or settings not set up (the caller then runs every attempt
-        through cvxpy). Equality with ``problem.solve`` is tested.
+        Returns ``(status, value, reason, values)``: ``"optimal"`` when Clarabel reports
+        *solved* (``value`` = Clarabel's primal objective + cvxpy's offset, as cvxpy reports
+        it; ``values``: each variable's value, from Clarabel's x through the cone-stuffing
+        offsets, when ``want_values``), ``"infeasible"`` when it reports *primal
+        infeasible*, else ``"unknown"`` (the caller moves on to its next attempt, as
+        :func:`~._solver.solve` does). None when this path is not available. Equality with
+        ``problem.solve`` is tested.
         """
         import clarabel
         import scipy.sparse as sp
 
-        if not self._fast_setup(settings) or self._fast["key"] != repr(sorted(settings.items())):
+        if not self._fast_setup():
             return None
         f = self._fast
+        key = repr(sorted(settings.items()))
+        if key not in f["settings"]:
+            f["settings"][key] = self.chain.solver.parse_solver_opts(False, dict(settings))
         w = np.concatenate([[1.0], np.asarray(vec, float)])
         p_idx, p_ptr, shape = f["p_pattern"]
         p_mat = sp.csc_matrix((self.values["P"][f["upper"]] @ w, p_idx, p_ptr), shape=shape)
         a_idx, a_ptr, a_shape = self.pattern["A"]
         a_mat = sp.csc_matrix((self.values["A"] @ w, a_idx, a_ptr), shape=a_shape)
         q, b = self.values["c"] @ w, self.values["b"] @ w
-        sol = clarabel.DefaultSolver(p_mat, q, a_mat, b, f["cones"], f["settings"]).solve()
+        try:
+            sol = clarabel.DefaultSolver(p_mat, q, a_mat, b, f["cones"],
+                                         f["settings"][key]).solve()
+        except (ArithmeticError, ValueError) as exc:  # numerical failure inside the solver
+            return "unknown", float("nan"), f"CLARABEL: {type(exc).__name__}: {exc}", {}
         status = f["status"].get(str(sol.status))
+        tag = "CLARABEL" + (" (tight)" if settings else "")
         if status == cp.OPTIMAL:
-            x = np.asarray(sol.x)
             values = {}
-            for var, (off, shp) in f["offsets"].items():
-                size = int(np.prod(shp)) if shp else 1
-                val = x[off:off + size]
-                values[var] = val.reshape(shp, order="F") if shp else float(val[0])
+            if want_values:
+                x = np.asarray(sol.x)
+                for var, (off, shp) in f["offsets"].items():
+                    size = int(np.prod(shp)) if shp else 1
+                    val = x[off:off + size]
+                    values[var] = val.reshape(shp, order="F") if shp else float(val[0])
             return ("optimal", float(sol.obj_val) + float(self.offset @ w),
-                    "CLARABEL: optimal", values)
+                    f"{tag}: optimal", values)
         if status == cp.INFEASIBLE:
-            return "infeasible", float("nan"), "CLARABEL: infeasible", {}
-        return None
+            return "infeasible", float("nan"), f"{tag}: infeasible", {}
+        return "unknown", float("nan"), f"{tag}: {status}", {}
 
     def _data(self, vec):
         import scipy.sparse as sp

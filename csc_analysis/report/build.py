@@ -101,6 +101,10 @@ def fleet(ctx: ReportContext) -> Section:
 
 #: the sections after the bounds section in the default report
 DEFAULT_EXTRA_SECTIONS: tuple[SectionBuilder, ...] = (certification, fleet)
+#: boxes of K per point for the sweeps' tighter lower bound (sweep.gain_branch_nodes):
+#: full report, --fast
+GAIN_BRANCH_FULL = 256
+GAIN_BRANCH_FAST = 16
 
 
 @contextmanager
@@ -158,12 +162,15 @@ def build_report(out: str | Path, *, scenario: Scenario | None = None, fast: boo
     (out / "figures").mkdir(parents=True, exist_ok=True)
     sc = scenario if scenario is not None else preset("table2")
     grids = grids or default_grids(fast)
-    options = {"name": "report-main", "chunk_size": 32}
+    # the maps' lower bound: the free-input relaxation tightened by the McCormick relaxation
+    # branched on K (bounds.gain_branch), stopping at a 10 % gap
+    tight = {"gain_branch_nodes": GAIN_BRANCH_FAST if fast else GAIN_BRANCH_FULL}
+    options = {"name": "report-main", "chunk_size": 32} | tight
     kw = {"workers": workers, "scheduler": scheduler, "progress": progress}
     main = run_sweep(make_grid(grids.main, sc, options), out / "sweeps" / "main", **kw)
     extra = []
     for name, axes in grids.extra.items():
-        r = run_sweep(make_grid(axes, sc, {"name": f"report-{name}", "chunk_size": 32}),
+        r = run_sweep(make_grid(axes, sc, {"name": f"report-{name}", "chunk_size": 32} | tight),
                       out / "sweeps" / name, **kw)
         extra.append((name, r.dataset))
     cert = None
@@ -172,7 +179,7 @@ def build_report(out: str | Path, *, scenario: Scenario | None = None, fast: boo
         cert = run_sweep(make_grid(axes, sc, subgrid_options(fast)),
                          out / "sweeps" / "certified", **kw)
     with phase("base point", progress):
-        base_grid = make_grid({"control.rho": [sc.control.rho]}, sc)
+        base_grid = make_grid({"control.rho": [sc.control.rho]}, sc, tight)
         base_point = compute_chunk(ChunkTask(base_grid, 0, np.array([0])))
         base_point = base_point.set_index(point="control.rho").rename(point="control.rho")
         base_point["done"] = ("control.rho", np.array([True]))

@@ -60,7 +60,16 @@ VARIABLES: dict[str, tuple[str, str, str]] = {
                        "rate <= rho (loss-table bracket), lower end"),
     "max_loss_upper": ("1", "bound", "largest loss at which some gain has mean-square rate "
                        "<= rho, upper end (no gain reaches rho above it)"),
-    "lower_bound": ("1", "bound", "lower bound on J* of P1 (convex relaxation)"),
+    "lower_bound": ("1", "bound", "lower bound on J* of P1: the free-input convex "
+                    "relaxation (bounds.lower_bound), or with sweep.gain_branch_nodes > 0 the "
+                    "larger of it and the McCormick relaxation branched on K "
+                    "(bounds.gain_branch)"),
+    "lower_bound_free_input": ("1", "bound", "the free-input convex relaxation's bound on J* "
+                               "alone (bounds.lower_bound); only with "
+                               "sweep.gain_branch_nodes > 0"),
+    "gain_bound_boxes": ("1", "exact", "boxes of K the gain branch solved at the point "
+                         "(0: certified infeasible without a solve); only with "
+                         "sweep.gain_branch_nodes > 0"),
     "gap": ("1", "bound", "(J - lower bound) / J: an upper bound on the design's relative "
             "optimality gap (blank where the lower bound is +inf: P1 certified infeasible)"),
     "certified_lower_bound": ("1", "bound", "SCIP's certified dual bound on J* of P1 at the "
@@ -253,6 +262,22 @@ def _monte_carlo(grid, scenarios, design, seeds):
     return out
 
 
+def _gain_bound(problem, grid, cost, feasible) -> tuple[np.ndarray, np.ndarray]:
+    """The McCormick relaxation branched on K at each point of the chunk
+    (:func:`~csc_analysis.bounds.gain_branch.gain_relaxation_batch`): the chunk's design
+    cost as upper bound where the design is feasible (root only, without cutoff,
+    elsewhere), at most ``sweep.gain_branch_nodes`` boxes, stopping at
+    ``sweep.gain_branch_gap``. Returns (bound, boxes); the bound is NaN where the root
+    was not solved."""
+    from ..bounds.gain_branch import gain_relaxation_batch
+
+    upper = np.where(feasible, cost, np.nan)
+    res = gain_relaxation_batch(problem, upper=upper, target_gap=grid.options.gain_branch_gap,
+                                max_nodes=grid.options.gain_branch_nodes)
+    return (np.array([r.value for r in res], float),
+            np.array([r.nodes for r in res], float))
+
+
 #: the variables of :func:`_certified_bound` (only with ``sweep.certify``)
 CERTIFY_VARIABLES = ("certified_lower_bound", "certified_upper_bound", "certified_gap",
                      "certified_status", "certify_seconds")
@@ -345,6 +370,10 @@ def _compute_chunk(task: ChunkTask) -> xr.Dataset:
         best, tol, lb = np.full((pts.size, 2), np.nan), np.full((pts.size, 2), np.nan), nan
         worst, printed = nan, nan
     data.update(theorem4_worst_direction=worst, theorem4_printed=printed)
+    if grid.options.bounds and grid.options.gain_branch_nodes:
+        tight, boxes = _gain_bound(problem, grid, data["cost"], data["feasible"] > 0)
+        data.update(lower_bound_free_input=lb, gain_bound_boxes=boxes)
+        lb = np.fmax(lb, tight)  # both are lower bounds on J*: so is the larger
     data.update(best_rate_lower=best[:, 0], best_rate_upper=best[:, 1],
                 max_loss_lower=tol[:, 0], max_loss_upper=tol[:, 1], lower_bound=lb)
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -20,6 +20,9 @@ TOML layout::
     certify = false              # SCIP's certified bracket on J* (bounds.global_opt)
     certify_gap = 1e-3           # relative gap at which a point's branch and bound stops
     certify_time_limit_s = 5.0   # branch-and-bound time limit per point [s]
+    gain_branch_nodes = 0        # > 0: tighten the lower bound by the McCormick relaxation
+                                 # branched on K (bounds.gain_branch), at most this many boxes
+    gain_branch_gap = 0.1        # ... stopping once (J - bound)/J <= this
 
     [scenario]                   # optional: a file and/or overrides of the base
     file = "my_scenario.toml"
@@ -61,6 +64,7 @@ from ..validation import (
 
 Design = Literal["de", "lq_split"]
 _CERTIFY_FIELDS = ("certify", "certify_gap", "certify_time_limit_s")
+_GAIN_BRANCH_FIELDS = ("gain_branch_nodes", "gain_branch_gap")
 DESIGNS: tuple[str, ...] = ("de", "lq_split")
 
 #: fields whose change forbids sharing one batched P1 call (plant, weights, horizon, DE box
@@ -112,6 +116,8 @@ class SweepOptions:
     certify: bool = False
     certify_gap: float = 1e-3
     certify_time_limit_s: float = 5.0
+    gain_branch_nodes: int = 0
+    gain_branch_gap: float = 0.1
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "chunk_size", check_positive_int("sweep.chunk_size",
@@ -137,14 +143,27 @@ class SweepOptions:
             "sweep.certify_gap", self.certify_gap, 0.0, 1.0, low_open=True, high_open=True)))
         object.__setattr__(self, "certify_time_limit_s", float(check_positive(
             "sweep.certify_time_limit_s", self.certify_time_limit_s, "s")))
+        object.__setattr__(self, "gain_branch_nodes", check_nonnegative_int(
+            "sweep.gain_branch_nodes", self.gain_branch_nodes))
+        if isinstance(self.gain_branch_gap, bool | np.bool_) or not isinstance(
+                self.gain_branch_gap, int | float):
+            raise InvalidArgumentError(f"sweep.gain_branch_gap must be a number, got "
+                                       f"{self.gain_branch_gap!r}")
+        object.__setattr__(self, "gain_branch_gap", float(check_in_range(
+            "sweep.gain_branch_gap", self.gain_branch_gap, 0.0, 1.0, low_open=True,
+            high_open=True)))
 
     def identity(self) -> dict[str, Any]:
         """The options that decide the results (a store's identity): every field, except
-        the certification's settings while ``certify`` is off (so grids written before
-        those options existed keep their fingerprint)."""
+        the certification's settings while ``certify`` is off and the gain branch's while
+        ``gain_branch_nodes`` is 0 (so grids written before those options existed keep
+        their fingerprint)."""
         out = {k: getattr(self, k) for k in self.__dataclass_fields__}
         if not self.certify:
             for k in _CERTIFY_FIELDS:
+                out.pop(k)
+        if not self.gain_branch_nodes:
+            for k in _GAIN_BRANCH_FIELDS:
                 out.pop(k)
         return out
 

@@ -58,6 +58,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="relative gap of each point's certificate, in (0, 1) (default 1e-3)")
     p.add_argument("--certify-time-limit", type=float, default=None, metavar="S",
                    help="branch-and-bound time limit per point [s], > 0 (default 5)")
+    p.add_argument("--gain-branch", type=int, default=None, metavar="BOXES",
+                   help="tighten the lower bound by the McCormick relaxation branched on K "
+                   "(bounds.gain_branch), at most BOXES boxes per point (0: off, the default)")
     p.add_argument("--mc-trials", type=int, default=None,
                    help="Monte-Carlo trials per point (0: none)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
@@ -93,6 +96,8 @@ def build_grid(args: argparse.Namespace):
         opts["bounds"] = False
     if args.mc_trials is not None:
         opts["monte_carlo_trials"] = args.mc_trials
+    if args.gain_branch is not None:
+        opts["gain_branch_nodes"] = args.gain_branch
     if args.certify:
         opts["certify"] = True
     for key, flag, value in (("certify_gap", "--certify-gap", args.certify_gap),
