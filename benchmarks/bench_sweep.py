@@ -106,19 +106,21 @@ def _timed(owner, name: str, acc: dict, label: str):
     return fn
 
 
-def bench_perpoint(chunks: list[int] | None, passes: int = 1) -> None:
+def bench_perpoint(chunks: list[int] | None, passes: int = 1, gain_branch: int = 0) -> None:
     """Chunks of the default report grid (all of them when ``chunks`` is None), with the
     time of each chunk split into DE, the least-loss split, the relaxation re-solve and the
     rest (evaluation, brackets, Theorem 4 scan, Monte Carlo off, storage not included).
     ``passes`` > 1 runs the same chunks again in the same process: from the second pass on
     every per-process cache (loss table, tolerable losses per rho, least-loss splits per
     scenario up to rho) is warm, so that pass times the work that scales with the points
-    alone."""
+    alone. ``gain_branch`` > 0 adds the tighter lower bound as the report computes it
+    (``sweep.gain_branch_nodes``; the report uses ``report.build.GAIN_BRANCH_FULL``)."""
     from csc_analysis.bounds import lower_bound as lb_mod
     from csc_analysis.scenario import table2
     from csc_analysis.sweep import compute
 
-    grid = make_grid(REPORT_MAIN_AXES, table2(), {"name": "report-main", "chunk_size": 32})
+    grid = make_grid(REPORT_MAIN_AXES, table2(), {"name": "report-main", "chunk_size": 32,
+                                                  "gain_branch_nodes": gain_branch})
     all_chunks = grid.chunks()
     chunks = list(range(len(all_chunks))) if chunks is None else chunks
     print(f"default report grid: {grid.n_points} points, {len(all_chunks)} chunks of <= 32; "
@@ -134,6 +136,8 @@ def bench_perpoint(chunks: list[int] | None, passes: int = 1) -> None:
     _timed(compute, "_lower_bound", acc, "lower bound")
     _timed(compute, "_certified", acc, "brackets")
     _timed(compute, "_theorem4", acc, "Theorem 4")
+    if hasattr(compute, "_gain_bound"):
+        _timed(compute, "_gain_bound", acc, "gain bound")
     _timed(compute.P1Problem, "from_scenarios", acc, "problem")
     _timed(compute, "evaluate_designs", acc, "evaluation")
     for pass_no in range(1, passes + 1):
@@ -152,8 +156,8 @@ def _perpoint_pass(grid, all_chunks, chunks, acc) -> None:
         dt = time.perf_counter() - t0
         total, n_total = total + dt, n_total + pts.size
         parts = {k: acc.get(k, 0.0) for k in ("DE", "split", "relaxation", "lower bound",
-                                              "brackets", "Theorem 4", "problem",
-                                              "evaluation")}
+                                              "brackets", "Theorem 4", "gain bound",
+                                              "problem", "evaluation")}
         # "lower bound other": the bound's own work beside the split and the re-solve
         # (gain-independent floor, instance extraction); "rest": scenarios, mean-square
         # rate, the Dataset
@@ -246,6 +250,8 @@ def main() -> None:
     p.add_argument("--chunks", default="0,1,20,40,62",
                    help="perpoint: which chunks of the default report grid to time "
                    "('all': every chunk, in order, in one process)")
+    p.add_argument("--gain-branch", type=int, default=0,
+                   help="perpoint: boxes of the tighter lower bound (0: off; the report: 256)")
     p.add_argument("--passes", type=int, default=1,
                    help="perpoint: run the chunks this many times in one process (the "
                    "second pass has every per-process cache warm)")
@@ -265,7 +271,8 @@ def main() -> None:
             bench_report(out)
         if args.what == "perpoint":
             bench_perpoint(None if args.chunks == "all"
-                           else [int(c) for c in args.chunks.split(",")], args.passes)
+                           else [int(c) for c in args.chunks.split(",")], args.passes,
+                           args.gain_branch)
         if args.what == "scale100k":
             bench_scale100k(out, args.chunk_size if args.chunk_size != 100 else 500,
                             [r for r in args.runs.split(",") if r.isdigit()], args.scheduler,
