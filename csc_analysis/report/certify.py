@@ -59,9 +59,21 @@ def certify_point(sc: Scenario, time_limit_s: float) -> dict:
     convex = res.checks.get("convex_lower_bound")
     convex_gap = ((de_cost - convex) / de_cost if de_cost and convex is not None
                   and np.isfinite(convex) else None)
+    # the maps' bound: the McCormick relaxation branched on K (bounds.gain_branch), at most
+    # as many boxes as the report's sweeps use, beside the free-input one
+    tight = tight_gap = None
+    if de_cost:
+        from ..bounds.gain_branch import gain_relaxation_bound
+
+        gb = gain_relaxation_bound(prob, upper=de_cost, target_gap=0.1, max_nodes=256)
+        if np.isfinite(gb.value):
+            tight = max(float(gb.value), convex if convex is not None else -np.inf)
+            tight_gap = (de_cost - tight) / de_cost
     return {"status": res.status, "lower": res.lower, "upper": res.upper, "gap": res.gap,
             "de_cost": de_cost, "de_gap": de_gap, "convex_lower_bound": convex,
-            "convex_gap": convex_gap, "below_convex_bound": res.checks.get("below_convex_bound"),
+            "convex_gap": convex_gap, "gain_branch_lower_bound": tight,
+            "gain_branch_gap": tight_gap,
+            "below_convex_bound": res.checks.get("below_convex_bound"),
             "verified": res.verified, "nodes": res.nodes, "solver_seconds": res.seconds,
             "seconds": time.perf_counter() - t0, "solver": res.solver,
             "gain": None if res.gain is None else res.gain.ravel().tolist(),
@@ -93,11 +105,12 @@ def certification_section(sc: Scenario, out: Path, fast: bool, progress: bool,
         {label: r for label, r in results}), indent=2))
     rows = [[label, r["status"], _num(r["lower"]), _num(r["upper"]), _num(r["gap"], "{:.2e}"),
              _num(r["de_cost"]), _num(r["de_gap"], "{:.2e}"), _num(r["convex_gap"], "{:.1%}"),
+             _num(r["gain_branch_gap"], "{:.1%}"),
              "yes" if r["verified"] else "no", r["nodes"], f"{r['solver_seconds']:.1f}"]
             for label, r in results]
     body = table(["point", "status", "lower bound", "upper bound (verified)", "gap",
-                  "J of DE", "DE gap (certified)", "DE gap (convex bound)", "verified",
-                  "nodes", "seconds"], rows)
+                  "J of DE", "DE gap (certified)", "DE gap (free-input bound)",
+                  "DE gap (McCormick bound)", "verified", "nodes", "seconds"], rows)
     body += ("<p class='meta'>lower bound: SCIP's dual bound on P1 reduced to the gain at "
              "the least reachable loss (derivations/p1_loss_reduction.py), less 1e-9 "
              "relative; upper bound: the best design re-evaluated by the model with every "
@@ -120,7 +133,9 @@ def certification_section(sc: Scenario, out: Path, fast: bool, progress: bool,
                             f"[{_num(r['lower'])}, {_num(r['upper'])}] ({r['reason']}).")
             continue
         conv = ("" if r["convex_gap"] is None else
-                f", against {r['convex_gap']:.1%} from the convex bound")
+                f", against {r['convex_gap']:.1%} from the free-input convex bound")
+        if r["gain_branch_gap"] is not None:
+            conv += f" and {r['gain_branch_gap']:.1%} from the maps' McCormick bound"
         findings.append(
             f"At the {label} point the DE design (J = {r['de_cost']:.6g}) is within "
             f"{r['de_gap']:.2e} of the global optimum, certified ({r['status']}, bracket gap "
