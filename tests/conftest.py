@@ -29,3 +29,28 @@ def table2_unchanged():
     before = _table2().to_dict()
     yield
     assert _table2().to_dict() == before
+
+
+def crash_scip(monkeypatch) -> None:
+    """Make every SCIP model that bounds.global_opt builds raise in optimize() (a crashing
+    solver); the model is otherwise the real one."""
+    from csc_analysis.bounds import global_opt as go
+
+    real_build = go.build_model
+
+    class Crashing:  # the SCIP model, except that optimize() raises
+        def __init__(self, model):
+            self._model = model
+
+        def __getattr__(self, name):
+            return getattr(self._model, name)
+
+        def optimize(self):
+            raise RuntimeError("solver crashed")
+
+    def crashing(*a, **k):
+        sm = real_build(*a, **k)
+        sm.model = Crashing(sm.model)
+        return sm
+
+    monkeypatch.setattr(go, "build_model", crashing)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.optimize
+from conftest import crash_scip
 
 from csc_analysis.bounds.global_model import rate_floor, reduced_data
 from csc_analysis.bounds.global_opt import (
@@ -357,24 +358,7 @@ def test_missing_or_crashing_solver_yields_no_unproved_bound(monkeypatch):
     assert res.lower == -np.inf and res.upper == np.inf and res.gain is None
     monkeypatch.undo()
 
-    real_build = go.build_model
-
-    class Crashing:  # the SCIP model, except that optimize() raises
-        def __init__(self, model):
-            self._model = model
-
-        def __getattr__(self, name):
-            return getattr(self._model, name)
-
-        def optimize(self):
-            raise RuntimeError("solver crashed")
-
-    def crashing(*a, **k):
-        sm = real_build(*a, **k)
-        sm.model = Crashing(sm.model)
-        return sm
-
-    monkeypatch.setattr(go, "build_model", crashing)
+    crash_scip(monkeypatch)
     res = certify_p1(prob, cross_check=False)
     assert res.status == ERROR and "crashed" in res.reason
     assert res.lower == -np.inf and res.gain is None and not res.verified

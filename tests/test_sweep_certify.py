@@ -15,6 +15,7 @@ import json
 import numpy as np
 import pytest
 import xarray as xr
+from conftest import crash_scip
 
 from csc_analysis.bounds.global_opt import STATUSES
 from csc_analysis.errors import InvalidArgumentError
@@ -123,24 +124,7 @@ def test_missing_or_crashing_solver_gives_nan_and_the_error_status(monkeypatch):
     assert np.isfinite(ds["cost"].values[0])  # the rest of the point is computed
     monkeypatch.undo()
 
-    real_build = go.build_model
-
-    class Crashing:
-        def __init__(self, model):
-            self._model = model
-
-        def __getattr__(self, name):
-            return getattr(self._model, name)
-
-        def optimize(self):
-            raise RuntimeError("solver crashed")
-
-    def crashing(*a, **k):
-        sm = real_build(*a, **k)
-        sm.model = Crashing(sm.model)
-        return sm
-
-    monkeypatch.setattr(go, "build_model", crashing)
+    crash_scip(monkeypatch)
     ds = compute_chunk(ChunkTask(g, 0, np.array([0])))
     assert int(ds["certified_status"].values[0]) == ERROR
     assert np.isnan(ds["certified_lower_bound"].values[0])
