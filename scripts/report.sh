@@ -14,8 +14,8 @@ python3 -m venv .venv
 executor=()
 case " $* " in
   *" --workers"*|*" --scheduler"*) ;;
-  *) if [ "$(.venv/bin/python -c 'import os; print(len(os.sched_getaffinity(0)))')" -ge 2 ]; then
+  *) if [ "$(.venv/bin/python -c 'import os; print(len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)')" -ge 2 ]; then
        executor=(--workers 2)
      fi ;;
 esac
-.venv/bin/csc report --out report "${executor[@]}" "$@"
+.venv/bin/csc report --out report ${executor[@]+"${executor[@]}"} "$@"

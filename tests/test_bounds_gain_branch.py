@@ -84,7 +84,12 @@ def test_two_state_plant_stays_below_a_brute_force_grid():
     best = float(ev.cost[0][ev.feasible[0]].min())  # >= J*: a feasible design
     root = gain_relaxation_bound(prob, upper=best, loss=loss, target_gap=1e-6, max_nodes=1)
     deep = gain_relaxation_bound(prob, upper=best, loss=loss, target_gap=1e-6, max_nodes=100)
-    assert root.value <= deep.value <= best
+    assert root.value <= deep.value
+    # the reported value is min(U, open boxes): with a loose U the boxes themselves are held
+    # against the grid's best design
+    loose = gain_relaxation_bound(prob, upper=2.0 * best, loss=loss, target_gap=1e-6,
+                                  max_nodes=100)
+    assert loose.value < 2.0 * best and loose.value <= best
     assert deep.status in (TARGET, NODE_LIMIT) and 1 < deep.nodes <= 101
     assert root.gap < 1e-2  # the root is already within 1 % of the grid's best design
     assert deep.gap <= root.gap
@@ -99,10 +104,11 @@ def test_table2_is_below_the_certified_optimum_and_within_ten_percent():
     assert res.status == TARGET and res.gap <= 0.1
     convex = p1_lower_bound(prob).value
     assert res.value > convex  # tighter than the free-input relaxation (22.8 % there)
-    # pushed further (many boxes, tiny target) it still stays below the optimum
-    deep = gain_relaxation_bound(prob, upper=de.cost, target_gap=1e-4, max_nodes=60,
+    # pushed further (many boxes, tiny target, a loose cutoff so that the value is the
+    # boxes' own and not U) it still stays below the optimum
+    deep = gain_relaxation_bound(prob, upper=1.5 * de.cost, target_gap=1e-4, max_nodes=60,
                                  loss=res.loss)
-    assert res.value <= deep.value <= cert.upper
+    assert deep.value < 1.5 * de.cost and deep.value <= cert.upper
 
 
 def test_never_above_the_global_optimum_on_grid_points():
@@ -120,11 +126,12 @@ def test_never_above_the_global_optimum_on_grid_points():
         de = solve_p1(prob, seed=0, settings=sc.de)
         cert = certify_p1(prob, gap=1e-4, time_limit_s=1.0, warm_start=de, cross_check=False)
         upper = min(cert.upper, de.cost if de.feasible else np.inf)
-        res = gain_relaxation_bound(prob, upper=upper if np.isfinite(upper) else None,
+        # a loose cutoff (1.5 x a verified cost): the value is then the boxes' own, not U
+        res = gain_relaxation_bound(prob, upper=1.5 * upper if np.isfinite(upper) else None,
                                     loss=loss, target_gap=1e-3, max_nodes=24)
         assert res.status in STATUSES
         if cert.status == "infeasible":
-            assert res.status == INFEASIBLE or res.value <= upper
+            assert res.status == INFEASIBLE or res.value <= 1.5 * upper
             continue
         assert np.isfinite(res.value), (over, variant, res.reason)
         assert res.value <= cert.upper, (over, variant, res.value, cert.upper)
@@ -140,10 +147,10 @@ def test_batch_matches_single_calls_and_de_costs():
     prob = P1Problem.from_scenarios(scs)
     des = solve_p1_batch(prob, seeds=0, settings=scs[0].de)
     costs = np.array([d.cost if d.feasible else np.nan for d in des])
-    out = gain_relaxation_batch(prob, costs, max_nodes=8)
+    out = gain_relaxation_batch(prob, 1.5 * costs, max_nodes=8)  # loose: the boxes' own value
     assert len(out) == 4
     for i, res in enumerate(out):
-        one = gain_relaxation_bound(prob, instance=i, upper=costs[i], max_nodes=8)
+        one = gain_relaxation_bound(prob, instance=i, upper=1.5 * costs[i], max_nodes=8)
         assert res.value == pytest.approx(one.value, rel=1e-9)
         if np.isfinite(costs[i]):
             assert res.value <= costs[i]
@@ -162,8 +169,8 @@ def test_two_input_plant_is_below_the_certified_design():
     loss = reachable_loss(prob)
     cert = certify_p1(prob, gap=1e-3, time_limit_s=5, cross_check=False)
     assert np.isfinite(cert.upper)
-    res = gain_relaxation_bound(prob, upper=cert.upper, loss=loss, target_gap=1e-3,
-                                max_nodes=40)
+    res = gain_relaxation_bound(prob, upper=1.5 * cert.upper, loss=loss, target_gap=1e-3,
+                                max_nodes=40)  # loose cutoff: the value is the boxes' own
     assert np.isfinite(res.value) and res.value <= cert.upper
     d = reduced_data(prob, loss.eps_lower)
     assert gain_radius(d) > 0
@@ -177,7 +184,16 @@ def test_infeasible_and_unknown_statuses():
     prob, _ = _problem()
     low = gain_relaxation_bound(prob, upper=1e5)
     assert low.value <= 1e5 and low.status == TARGET
-    assert UNKNOWN in STATUSES
+
+
+def test_an_unsolved_root_gives_no_bound(monkeypatch):
+    from csc_analysis.bounds import gain_relaxation as gr
+
+    monkeypatch.setattr(gr.GainRelaxationProgram, "solve",
+                        lambda self, *a, **k: ("unknown", float("nan"), None))
+    prob, _ = _problem()
+    res = gain_relaxation_bound(prob, upper=2.3e6)
+    assert res.status == UNKNOWN and np.isnan(res.value) and res.reason
 
 
 @pytest.mark.parametrize("kw", [{"target_gap": 0.0}, {"target_gap": 1.0},

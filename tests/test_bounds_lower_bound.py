@@ -105,3 +105,23 @@ def test_direct_clarabel_path_equals_cvxpys_own_solve(table2, variant):
             assert np.allclose(direct_x, program.x.value, rtol=1e-4, atol=1e-6)
     assert {program.solve(xn, r, 0.3, 0.0)[0] for r in (0.9, 1.2)} == {"infeasible",
                                                                        "optimal"}
+
+
+@pytest.mark.parametrize("variant", ["derived", "printed"])
+def test_batched_values_equal_the_per_instance_bound(table2, variant):
+    """The sweep's p1_lower_bound_values against p1_lower_bound on each instance with the
+    same split (feasible and certified-infeasible instances alike)."""
+    from csc_analysis.bounds.bandwidth import least_loss_split
+    from csc_analysis.bounds.lower_bound import p1_lower_bound_values
+
+    scs = [table2.with_overrides({"control.rho": rho, "sensing.bits": r})
+           for rho, r in [(0.999, 6), (0.9995, 5), (0.99, 6), (0.9999, 8)]]
+    prob = P1Problem.from_scenarios(scs, variant=variant)
+    splits = [least_loss_split(prob.instance(i)) for i in range(len(scs))]
+    got = p1_lower_bound_values(prob, splits)
+    ref = np.array([p1_lower_bound(prob.instance(i), split=splits[i]).value
+                    for i in range(len(scs))])
+    assert np.array_equal(np.isinf(got), np.isinf(ref)) and np.isinf(got[2])
+    assert np.allclose(got, ref, rtol=1e-12, atol=0.0)
+    with pytest.raises(InvalidArgumentError):
+        p1_lower_bound_values(prob, splits[:2])

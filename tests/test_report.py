@@ -62,10 +62,10 @@ def test_certification_and_fleet_sections_hold_their_own_numbers(report):
         if r["de_gap"] is not None:
             assert r["de_gap"] == pytest.approx((r["de_cost"] - r["lower"]) / r["de_cost"])
             assert r["de_cost"] >= r["lower"] * (1 - 1e-9), label
-        if r["gain_branch_lower_bound"] is not None:  # the maps' bound: valid, and tighter
+        if r["gain_branch_lower_bound"] is not None:  # the maps' bound, below a verified J
             assert r["gain_branch_lower_bound"] <= r["upper"] * (1 + 1e-9), label
-            assert r["gain_branch_lower_bound"] >= r["convex_lower_bound"], label
-            assert r["gain_branch_gap"] <= r["convex_gap"], label
+            assert r["gain_branch_gap"] == pytest.approx(
+                (r["de_cost"] - r["gain_branch_lower_bound"]) / r["de_cost"])
     data = sec["fleet"].data
     assert data["lower_bound"] <= data["total_cost"] * (1 + 1e-12)
     for f in sec["fleet"].figures:

@@ -87,11 +87,12 @@ def _least_loss(sc) -> float:
 
 
 def test_time_limit_keeps_a_valid_dual_bound():
-    """At the Theorem 4-binding point with a gap no solver reaches in 0.5 s: the status
-    says time_limit and the bound kept is still below the DE design's cost."""
+    """At the Theorem 4-binding point with a gap no solver reaches (1e-9) in 2 s (the root
+    takes ~0.3 s on a quiet machine; the margin is for a loaded one): the status says
+    time_limit and the bound kept is still below the DE design's cost."""
     g = make_grid({"control.rho": [0.995], "sensing.bits": [4]}, BASE,
                   {"bounds": False, "certify": True, "certify_gap": 1e-9,
-                   "certify_time_limit_s": 0.5})
+                   "certify_time_limit_s": 2.0})
     ds = compute_chunk(ChunkTask(g, 0, np.array([0])))
     assert int(ds["certified_status"].values[0]) == TIME_LIMIT
     lo, cost = float(ds["certified_lower_bound"].values[0]), float(ds["cost"].values[0])

@@ -94,7 +94,9 @@ KEPT_CONSTRAINTS: tuple[str, ...] = (
     "gain box intersected with the Theorem 4 ball |K|_F <= R (gain_radius)",
 )
 VALUE_MARGIN = 1e-6      # relative margin taken off each relaxation value (solver tolerance)
-CUTOFF_SLACK = 1e-7      # the cutoff J <= U (1 + CUTOFF_SLACK): robust to rounding
+CUTOFF_SLACK = 1e-5      # the cutoff J <= U (1 + CUTOFF_SLACK): robust to rounding, and
+                         # keeps an interior when U is within ~1e-7 of J* (DE optimal, the
+                         # relaxation tight), where Clarabel otherwise leaves boxes unsolved
 WIDEN = 1e-2             # intervals handed to the program are widened by this (relative)
 OBBT_MARGIN = 1e-7       # relative (to the box width) margin on tightened gain bounds
 #: Clarabel with its defaults, then with a shorter step and then a larger static
