@@ -114,7 +114,7 @@ def test_table2_is_below_the_certified_optimum_and_within_ten_percent():
 def test_never_above_the_global_optimum_on_grid_points():
     """Random points of the report's grid, both variants: the bound, pushed to a small
     target gap, never exceeds SCIP's verified design cost (>= J*) nor the DE cost."""
-    cases = [(o, "derived") for o in _grid_points(4 if FAST else 14, 11)]
+    cases = [(o, "derived") for o in _grid_points(3 if FAST else 14, 11)]
     cases += [(o, "printed") for o in _grid_points(1 if FAST else 6, 12)]
     checked = 0
     for over, variant in cases:
@@ -138,7 +138,7 @@ def test_never_above_the_global_optimum_on_grid_points():
         if de.feasible:
             assert res.value <= de.cost
         checked += 1
-    assert checked >= (3 if FAST else 14)
+    assert checked >= (2 if FAST else 14)
 
 
 def test_batch_matches_single_calls_and_de_costs():

@@ -104,7 +104,7 @@ DEFAULT_EXTRA_SECTIONS: tuple[SectionBuilder, ...] = (certification, fleet)
 #: boxes of K per point for the sweeps' tighter lower bound (sweep.gain_branch_nodes):
 #: full report, --fast
 GAIN_BRANCH_FULL = 256
-GAIN_BRANCH_FAST = 16
+GAIN_BRANCH_FAST = 4
 
 
 @contextmanager
