@@ -47,7 +47,8 @@ relaxation). The relaxation keeps (``kept_constraints``):
 It is a convex QCQP (second-order cones), compiled once per plant, weights, horizon and
 variant with cvxpy Parameters (DPP; :class:`RelaxationProgram`) and re-solved by Clarabel
 for each instance; the value reported is the
-solver's optimum minus ``1e-7`` relative (its duality-gap tolerance), in the cost's units.
+solver's optimum minus ``VALUE_MARGIN`` = 1e-7 relative (its duality-gap tolerance), in the
+cost's units.
 If the relaxation is infeasible, so is P1 (this rests on the solver's infeasibility claim;
 ``floor_at_eps_min`` is the analytic check of
 :func:`~csc_analysis.model.convergence.gain_independent_rate_floor`).
@@ -76,6 +77,7 @@ KEPT_CONSTRAINTS: tuple[str, ...] = (
     "P1b, P1d, P1e, Theorem 1 domain: only through eps in [eps_min, 1]",
 )
 EPS_MARGIN = 1e-6  # eps_min is lowered by this much (the 1-D search's tolerance)
+VALUE_MARGIN = 1e-7  # the optimum is lowered by this much, relative (the solver's gap tolerance)
 
 
 @dataclass(frozen=True, eq=False)
@@ -149,7 +151,7 @@ def p1_lower_bound(problem: P1Problem, *, instance: int = 0, split: SplitResult 
                           f"gain-independent floor at eps_min: {floor:.6g} vs rho = {rho:g}")
     if status != "optimal":
         return LowerBound(nan, "unknown", kept, eps_min, nan, None, None, floor, split, reason)
-    return LowerBound(float(scale**2 * value * (1.0 - 1e-7)), "optimal", kept, eps_min,
+    return LowerBound(float(scale**2 * value * (1.0 - VALUE_MARGIN)), "optimal", kept, eps_min,
                       program.solution["eps"], scale * program.solution["v"],
                       scale * program.solution["x"], floor, split, reason)
 
@@ -195,7 +197,7 @@ def p1_lower_bound_values(problem: P1Problem, splits, *,
         if status == "infeasible":
             out[i] = np.inf
         elif status == "optimal":
-            out[i] = float(scale[i] ** 2 * value * (1.0 - 1e-7))
+            out[i] = float(scale[i] ** 2 * value * (1.0 - VALUE_MARGIN))
     return out
 
 
