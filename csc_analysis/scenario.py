@@ -24,6 +24,7 @@ import numpy as np
 from .errors import ScenarioError
 from .model.links import LinkParams, snr_db_to_linear
 from .model.sensing import check_box
+from .model.stability import STABILITY_CONDITIONS
 from .validation import (
     as_float_array,
     check_in_range,
@@ -104,11 +105,20 @@ class Weights:
 
 @dataclass(frozen=True, eq=False)
 class ControlSpec:
-    """The MPC design: horizon N, initial state X_0, target convergence rate rho (``P1c``)."""
+    """The MPC design: horizon N, initial state X_0, target convergence rate rho (``P1c``).
+
+    ``stability`` chooses the convergence condition of the design problem
+    (:data:`csc_analysis.model.stability.STABILITY_CONDITIONS`): ``"theorem4"`` (P1 as
+    printed: Theorem 4's one-step test ``P1c`` at the estimate, the default, which reproduces
+    the paper), ``"mean_square"`` (``P1c`` replaced by the exact condition
+    ``r(T_K(eps_c)) <= rho`` on the second-moment operator, MODEL.md section 5) or
+    ``"both"`` (``P1c`` and the exact condition).
+    """
 
     horizon: int
     initial_state: np.ndarray
     rho: float
+    stability: Literal["theorem4", "mean_square", "both"] = "theorem4"
 
     def _validate(self, n: int) -> None:
         object.__setattr__(self, "horizon", check_positive_int("control.horizon", self.horizon))
@@ -117,6 +127,10 @@ class ControlSpec:
                                                       self.initial_state, n)))
         object.__setattr__(self, "rho", _scalar("control.rho", self.rho, check_in_range,
                                                 low=0.0, high=1.0, low_open=True))
+        if self.stability not in STABILITY_CONDITIONS:
+            raise ScenarioError(f"control.stability must be one of "
+                                f"{', '.join(map(repr, STABILITY_CONDITIONS))}, got "
+                                f"{self.stability!r}")
 
 
 @dataclass(frozen=True, eq=False)

@@ -13,7 +13,14 @@ residual (<= 0 is met)    label       meaning
 ``link_domain``           (implicit)  max(1 - theta_i W_i / ln 2, -mu_i, -W_i): the closed
                                       forms of Theorem 1 need theta W / ln 2 > 1, every
                                       queue a positive service rate
+``mean_square``           (beyond)    r(T_K(eps_c)) - rho, the exact mean-square rate
+                                      (:mod:`.stability`), for the stability conditions
+                                      ``"mean_square"`` and ``"both"``
 ========================  ==========  ====================================================
+
+Which constraints a problem has depends on :attr:`P1Problem.stability`
+(:func:`constraints_for`): ``"theorem4"`` (P1 as printed) has the first five,
+``"mean_square"`` replaces ``convergence`` by ``mean_square``, ``"both"`` has all six.
 
 ``P1f`` (X^_{t+1} = A_K X^_t) is not a residual: the cost is computed with it, so it holds
 by construction.
@@ -49,11 +56,27 @@ from .queues import (
     _packet_loss_printed,
 )
 from .sensing import _bound_from_traces, _delay_steps, _quantization_error_power, _quantize
+from .stability import THEOREM4, check_stability, mean_square_rates, uses_mean_square
 
+#: the constraints of P1 as printed (stability ``"theorem4"``)
 CONSTRAINTS: tuple[str, ...] = ("arrival_limit", "convergence", "bandwidth_budget",
                                 "loss_range", "link_domain")
+#: every constraint any stability condition uses: P1's and the exact mean-square rate
+ALL_CONSTRAINTS: tuple[str, ...] = (*CONSTRAINTS, "mean_square")
 CONSTRAINT_LABELS = {"arrival_limit": "P1b", "convergence": "P1c",
-                     "bandwidth_budget": "P1d", "loss_range": "P1e", "link_domain": "Theorem 1"}
+                     "bandwidth_budget": "P1d", "loss_range": "P1e", "link_domain": "Theorem 1",
+                     "mean_square": "r(T_K)"}
+
+
+def constraints_for(stability: str) -> tuple[str, ...]:
+    """The constraints of the design problem with the given stability condition, in the
+    order of :data:`ALL_CONSTRAINTS` (module docstring)."""
+    check_stability(stability)
+    if stability == THEOREM4:
+        return CONSTRAINTS
+    if stability == "mean_square":
+        return tuple("mean_square" if c == "convergence" else c for c in CONSTRAINTS)
+    return ALL_CONSTRAINTS
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,6 +110,15 @@ class P1Problem:
     gain_bound: float = 10.0
     variant: str = "derived"
     names: tuple[str, ...] = field(default=())
+    stability: str = THEOREM4     # the convergence condition (:mod:`.stability`)
+
+    def __post_init__(self) -> None:
+        check_stability(self.stability)
+
+    @property
+    def constraints(self) -> tuple[str, ...]:
+        """The names of this problem's constraints (:func:`constraints_for`)."""
+        return constraints_for(self.stability)
 
     @property
     def n_instances(self) -> int:
@@ -140,11 +172,13 @@ class P1Problem:
                     and np.array_equal(s.weights.r, s0.weights.r)
                     and np.array_equal(s.weights.p, s0.weights.p)
                     and s.control.horizon == s0.control.horizon
+                    and s.control.stability == s0.control.stability
                     and s.de.gain_bound == s0.de.gain_bound)
             if not same:
                 raise InvalidArgumentError(
-                    f"scenarios[{i}] differs from scenarios[0] in plant, weights, horizon or "
-                    "gain bound; a batch must share them (solve separate batches instead)")
+                    f"scenarios[{i}] differs from scenarios[0] in plant, weights, horizon, "
+                    "stability condition or gain bound; a batch must share them (solve "
+                    "separate batches instead)")
         pl, w = s0.plant, s0.weights
         n = pl.n_states
         if estimates is None:
@@ -176,7 +210,7 @@ class P1Problem:
                                 snr_linear=arr(lambda s: s.downlink.snr_linear),
                                 beta=arr(lambda s: s.downlink.beta)),
             c_d=arr(lambda s: s.network.c_d), gain_bound=s0.de.gain_bound, variant=variant,
-            names=tuple(s.name for s in scenarios),
+            names=tuple(s.name for s in scenarios), stability=s0.control.stability,
         )
 
     def take(self, idx) -> P1Problem:
@@ -202,8 +236,10 @@ class P1Evaluation:
 
     ``cost`` [cost units], ``packet_loss`` eps_c (the unclipped closed form), ``mu_u``,
     ``mu_d`` [1/s], ``capacity_u``, ``capacity_d``, ``lambda_max``, ``lambda_u`` [bit/s],
-    ``error_bound`` F_e, ``rate_bound`` F_rho / |X^|_P^2 (``rhoTheorem``), ``residuals``
-    (one array per name in :data:`CONSTRAINTS`, <= 0 met), ``violation`` (the sum of the
+    ``error_bound`` F_e, ``rate_bound`` F_rho / |X^|_P^2 (``rhoTheorem``),
+    ``mean_square_rate`` r(T_K(eps_c)) (exact; computed where the problem's stability
+    condition uses it, NaN elsewhere), ``residuals`` (one array per constraint of the
+    problem, :attr:`P1Problem.constraints`, <= 0 met), ``violation`` (the sum of the
     positive residuals, each divided by its natural scale). ``kind`` is ``"exact"``: each
     number is its closed form evaluated without further approximation (F_e and the rate
     bound are themselves upper bounds, as their names say).
@@ -221,6 +257,7 @@ class P1Evaluation:
     rate_bound: np.ndarray
     residuals: dict[str, np.ndarray]
     violation: np.ndarray  # sum of positive residuals, each divided by its natural scale
+    mean_square_rate: np.ndarray | None = None
 
     @property
     def feasible(self) -> np.ndarray:
@@ -228,18 +265,19 @@ class P1Evaluation:
         return self.violation <= 0.0
 
     def scaled_residuals(self) -> dict[str, np.ndarray]:
-        """Each residual divided by its natural scale (lambda_u, rho, W_0, 1, 1)."""
+        """Each residual divided by its natural scale (lambda_u, rho, W_0, 1, 1, rho)."""
         if self._scaled:
             return self._scaled
-        return {c: self.residuals[c] / self._scales.get(c, 1.0) for c in CONSTRAINTS}
+        return {c: self.residuals[c] / self._scales.get(c, 1.0) for c in self.residuals}
 
     def binding(self) -> np.ndarray:
         """Name of the most violated constraint (by scaled violation), '' where feasible."""
         scaled = self.scaled_residuals()
-        names = np.array(("", *CONSTRAINTS), dtype=object)
+        used = tuple(self.residuals)
+        names = np.array(("", *used), dtype=object)
         with np.errstate(invalid="ignore"):
             stack = np.stack([np.maximum(np.nan_to_num(scaled[c], nan=np.inf), 0.0)
-                              for c in CONSTRAINTS])
+                              for c in used])
         idx = np.where(stack.max(axis=0) > 0, stack.argmax(axis=0) + 1, 0)
         return names[idx]
 
@@ -314,8 +352,9 @@ def evaluate_designs(problem: P1Problem, gains, w_u, w_d) -> P1Evaluation:
                              f"{w_d.shape}")
     consts = _Constants.build(problem)
     shape = k.shape[:2]
+    used = problem.constraints
     names = ("cost", "packet_loss", "mu_u", "mu_d", "capacity_u", "capacity_d", "lambda_max",
-             "error_bound", "rate_bound", "violation", *(f"res_{c}" for c in CONSTRAINTS))
+             "error_bound", "rate_bound", "ms_rate", "violation", *(f"res_{c}" for c in used))
     out = {name: np.empty(shape) for name in names}
     n_cand = shape[1]
     step = max(1, CHUNK_ELEMENTS // max(i_n, 1))
@@ -323,14 +362,14 @@ def evaluate_designs(problem: P1Problem, gains, w_u, w_d) -> P1Evaluation:
         sl = slice(start, min(n_cand, start + step))
         _evaluate_block(problem, consts, k[:, sl], w_u[:, sl], w_d[:, sl],
                         {name: arr[:, sl] for name, arr in out.items()})
-    residuals = {c: out[f"res_{c}"] for c in CONSTRAINTS}
+    residuals = {c: out[f"res_{c}"] for c in used}
     return P1Evaluation(cost=out["cost"], packet_loss=out["packet_loss"], mu_u=out["mu_u"],
                         mu_d=out["mu_d"], capacity_u=out["capacity_u"],
                         capacity_d=out["capacity_d"], lambda_max=out["lambda_max"],
                         lambda_u=np.broadcast_to(_col(problem.lambda_u), shape),
                         error_bound=out["error_bound"], rate_bound=out["rate_bound"],
                         residuals=residuals, violation=out["violation"],
-                        _scales=consts.scales)
+                        mean_square_rate=out["ms_rate"], _scales=consts.scales)
 
 
 @dataclass(frozen=True, eq=False)
@@ -362,7 +401,7 @@ class _Constants:
         x_m = np.maximum(np.abs(lo), np.abs(hi))
         scales = {"arrival_limit": _col(problem.lambda_u), "convergence": _col(problem.rho),
                   "bandwidth_budget": _col(problem.total_bandwidth_hz), "loss_range": 1.0,
-                  "link_domain": 1.0}
+                  "link_domain": 1.0, "mean_square": _col(problem.rho)}
         return cls(
             variant=cf, x_hat=x, v_x=_col(np.einsum("ij,jk,ik->i", x, p, x)),
             v_ax=_col(np.einsum("ij,jk,ik->i", ax, p, ax)), g=ax @ (p @ b_t),
@@ -493,18 +532,26 @@ def _evaluate_block(problem: P1Problem, consts: _Constants, k, w_u, w_d, out) ->
     # -- cost J (ControlCost) along the prediction P1f -------------------------------------
     out["cost"][...] = _predicted_cost_block(problem, kcol, keep, x0, u0, cf)
 
-    # -- residuals (P1b-P1e, Theorem 1 domain) and the scaled violation --------------------
+    # -- the exact mean-square rate r(T_K(eps_c)) (stability "mean_square", "both") -------
+    if uses_mean_square(problem.stability):
+        ms = mean_square_rates(problem.a_tilde, problem.b_tilde, k, eps_c)
+    else:
+        ms = np.full(eps.shape, np.nan)
+    out["ms_rate"][...] = ms
+
+    # -- residuals (P1b-P1e, Theorem 1 domain, mean square) and the scaled violation -------
     res = {
         "arrival_limit": _col(problem.lambda_u) - lam_max,
         "convergence": rate - _col(problem.rho),
         "bandwidth_budget": w_u + w_d - _col(problem.total_bandwidth_hz),
         "loss_range": np.maximum(-eps, eps - 1.0),
         "link_domain": domain,
+        "mean_square": ms - _col(problem.rho),
     }
     viol = out["violation"]
     viol.fill(0.0)
     with np.errstate(invalid="ignore"):
-        for c in CONSTRAINTS:
+        for c in problem.constraints:
             out[f"res_{c}"][...] = res[c]
             scale = consts.scales[c]
             scaled = res[c] / scale if not isinstance(scale, float) or scale != 1.0 else res[c]

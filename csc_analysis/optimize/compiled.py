@@ -46,9 +46,10 @@ import numpy as np
 from numba import njit
 
 from ..errors import DimensionError
-from ..model.design import P1Problem, _Constants, _quad_plan
+from ..model.design import CONSTRAINTS, P1Problem, _Constants, _quad_plan, constraints_for
 from ..model.links import LN2
 from ..model.sensing import _geometric_sum
+from ..model.stability import BOTH, MEAN_SQUARE, THEOREM4
 from ..scenario import DESettings
 from ..variants import closed_form
 from .de import PAPER, CoreResult, DEOptions, _check_inputs
@@ -58,7 +59,17 @@ SUPPORTED_VARIANTS: tuple[str, ...] = ("printed", "derived")
 #: output columns of the kernel, per candidate
 COST, VIOLATION, RES0 = 0, 1, 2           # RES0 .. RES0 + 4: the residuals of CONSTRAINTS
 LOSS, RATE = 7, 8
-N_OUT = 9
+MS_RATE, RES_MS = 9, 10                   # exact mean-square rate and its residual (NaN
+N_OUT = 11                                # where the stability condition does not use it)
+
+#: stability condition -> code of the kernel (theorem4 0, mean_square 1, both 2)
+STABILITY_CODES = {THEOREM4: 0, MEAN_SQUARE: 1, BOTH: 2}
+
+
+def residual_columns(stability: str) -> np.ndarray:
+    """Output columns of the residuals of ``constraints_for(stability)``, in that order."""
+    col = {c: RES0 + i for i, c in enumerate(CONSTRAINTS)} | {"mean_square": RES_MS}
+    return np.array([col[c] for c in constraints_for(stability)], dtype=np.int64)
 
 # per-instance scalars (columns of KernelData.scalars)
 (_TH_U, _SB_U, _TH_D, _SB_D, _DMAX, _CD, _LAM_U, _RHO, _W0, _VX, _VAX, _XM2, _FE_A, _FE_B,
@@ -90,6 +101,7 @@ class KernelData:
     printed: bool
     fe_divide: bool            # F_e = alpha + c / beta (the printed T < 1 branch)
     n_instances: int
+    stability: int = 0         # STABILITY_CODES of the problem's stability condition
 
     def take(self, idx) -> KernelData:
         """The instances ``idx`` (int array)."""
@@ -97,7 +109,7 @@ class KernelData:
         return KernelData(self.scalars[idx], self.x_hat[idx], self.g[idx], self.a_tilde,
                           self.b_tilde, self.gram_plan, self.gram_b_plan, self.gram_m_plan,
                           self.q_plan, self.r_plan, self.pf_plan, self.horizon, self.printed,
-                          self.fe_divide, int(idx.size))
+                          self.fe_divide, int(idx.size), self.stability)
 
 
 def _plan(mat) -> np.ndarray:
@@ -150,7 +162,7 @@ def pack(problem: P1Problem) -> KernelData | None:
         gram_plan=_plan(c.gram), gram_b_plan=_plan(c.gram_b), gram_m_plan=_plan(c.gram_m),
         q_plan=_plan(problem.q), r_plan=_plan(problem.r), pf_plan=_plan(problem.p_terminal),
         horizon=int(problem.horizon), printed=cf == "printed", fe_divide=divide,
-        n_instances=n_i)
+        n_instances=n_i, stability=STABILITY_CODES[problem.stability])
 
 
 _PACKED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -211,9 +223,53 @@ def _gram_trace(kbuf, plan):
     return acc
 
 
+@njit(cache=True, nogil=True, error_model="numpy")
+def _ms_rate(a_t, b_t, kbuf, eps):
+    """r(T_K(eps)) on the symmetric matrices (``model.stability.second_moment_sym``, the
+    same matrix entry by entry); inf for non-finite input."""
+    n, m = a_t.shape[0], b_t.shape[1]
+    if not eps == eps:
+        return np.inf
+    a_c = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            acc = a_t[i, j]
+            for k in range(m):
+                acc += b_t[i, k] * kbuf[k, j]
+            if not np.isfinite(acc):
+                return np.inf
+            a_c[i, j] = acc
+    ns = n * (n + 1) // 2
+    iu = np.empty(ns, dtype=np.int64)
+    ju = np.empty(ns, dtype=np.int64)
+    r = 0
+    for i in range(n):
+        for j in range(i, n):
+            iu[r] = i
+            ju[r] = j
+            r += 1
+    t = np.empty((ns, ns), dtype=np.complex128)
+    for r in range(ns):
+        c, d = iu[r], ju[r]
+        for q in range(ns):
+            a, b = iu[q], ju[q]
+            if a == b:
+                va = a_t[c, a] * a_t[d, a]
+                vc = a_c[c, a] * a_c[d, a]
+            else:
+                va = a_t[c, a] * a_t[d, b] + a_t[c, b] * a_t[d, a]
+                vc = a_c[c, a] * a_c[d, b] + a_c[c, b] * a_c[d, a]
+            t[r, q] = eps * va + (1.0 - eps) * vc
+    ev = np.linalg.eigvals(t)
+    best = 0.0
+    for v in ev:
+        best = max(best, abs(v))
+    return best
+
+
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _score_one(z, s, x0, g, gram_plan, gram_b_plan, gram_m_plan, printed, fe_divide, out,
-               kbuf, u0):
+               kbuf, u0, a_t, b_t, stab):
     """Everything of one decision vector ``z`` = [K.ravel(), W_u, W_d] but the cost: the
     columns of ``out`` (N_OUT,) other than COST; returns 1 - eps_c, and u0 = K X^ in ``u0``.
     ``kbuf`` (m, n) receives K."""
@@ -314,6 +370,10 @@ def _score_one(z, s, x0, g, gram_plan, gram_b_plan, gram_m_plan, printed, fe_div
     v_x = s[_VX]
     rate = f_rho / v_x if v_x > 0 else np.inf
 
+    # -- the exact mean-square rate (stability "mean_square", "both") --------------------
+    ms = _ms_rate(a_t, b_t, kbuf, eps_c) if stab > 0 else np.nan
+    res_ms = ms - s[_RHO]
+
     # -- residuals and the scaled violation ---------------------------------------------
     res0 = s[_LAM_U] - lam_max
     res1 = rate - s[_RHO]
@@ -322,7 +382,11 @@ def _score_one(z, s, x0, g, gram_plan, gram_b_plan, gram_m_plan, printed, fe_div
     res4 = domain
     viol = 0.0
     bad = False
-    for val in (res0 / s[_LAM_U], res1 / s[_RHO], res2 / s[_W0], res3, res4):
+    # the order of evaluate_designs' sum: CONSTRAINTS, then mean_square ("both");
+    # "mean_square" puts its residual where P1c's stands
+    v1 = res_ms / s[_RHO] if stab == 1 else res1 / s[_RHO]
+    v5 = res_ms / s[_RHO] if stab == 2 else 0.0
+    for val in (res0 / s[_LAM_U], v1, res2 / s[_W0], res3, res4, v5):
         if val != val:
             bad = True
         elif val > 0.0:
@@ -335,6 +399,8 @@ def _score_one(z, s, x0, g, gram_plan, gram_b_plan, gram_m_plan, printed, fe_div
     out[RES0 + 4] = res4
     out[LOSS] = eps
     out[RATE] = rate
+    out[MS_RATE] = ms
+    out[RES_MS] = res_ms
     return keep
 
 
@@ -441,14 +507,14 @@ def score_block(z, inst, out, ws, kbuf, u0):
     ``inst`` is the instance's tuple of constants (:func:`instance_args`); ``ws`` the
     workspace (:func:`workspace`), ``kbuf`` (m, n) and ``u0`` (m,) scratch buffers."""
     (s, x0, g, a_t, b_t, gram_plan, gram_b_plan, gram_m_plan, q_plan, r_plan, pf_plan, horizon,
-     printed, fe_divide) = inst
+     printed, fe_divide, stab) = inst
     n = a_t.shape[0]
     m = b_t.shape[1]
     p = z.shape[0]
     kr, _, _, _, _, _, keepr, u0r = _rows(m, n, q_plan.shape[0], r_plan.shape[0])
     for k in range(p):
         keep = _score_one(z[k], s, x0, g, gram_plan, gram_b_plan, gram_m_plan, printed,
-                          fe_divide, out[k], kbuf, u0)
+                          fe_divide, out[k], kbuf, u0, a_t, b_t, stab)
         ws[keepr, k] = keep
         for i in range(m):
             ws[u0r + i, k] = u0[i]
@@ -471,7 +537,7 @@ def instance_args(data: KernelData, i: int) -> tuple:
     """The constants of instance ``i`` as the tuple ``inst`` of :func:`score_block`."""
     return (data.scalars[i], data.x_hat[i], data.g[i], data.a_tilde, data.b_tilde,
             data.gram_plan, data.gram_b_plan, data.gram_m_plan, data.q_plan, data.r_plan,
-            data.pf_plan, data.horizon, data.printed, data.fe_divide)
+            data.pf_plan, data.horizon, data.printed, data.fe_divide, data.stability)
 
 
 def n_decision(data: KernelData) -> int:

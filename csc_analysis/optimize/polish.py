@@ -24,7 +24,7 @@ from collections.abc import Callable
 import numpy as np
 from scipy.optimize import minimize
 
-from ..model.design import CONSTRAINTS, P1Problem, evaluate_decisions
+from ..model.design import P1Problem, evaluate_decisions
 from . import compiled
 from .compiled import KernelData
 
@@ -49,15 +49,16 @@ Request = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 
 def _scales(problem: P1Problem, i: int = 0) -> np.ndarray:
-    """Residual scales (conditioning only): lambda_u, rho, W_0, 1, 1."""
+    """Residual scales (conditioning only): lambda_u, rho, W_0, 1, 1 (and rho for the
+    mean-square rate), in the order of ``problem.constraints``."""
     s = {"arrival_limit": problem.lambda_u[i], "convergence": problem.rho[i],
          "bandwidth_budget": problem.total_bandwidth_hz[i], "loss_range": 1.0,
-         "link_domain": 1.0}
-    return np.array([s[c] for c in CONSTRAINTS], dtype=float)
+         "link_domain": 1.0, "mean_square": problem.rho[i]}
+    return np.array([s[c] for c in problem.constraints], dtype=float)
 
 
 def _unpack(ev, rows=slice(None)):
-    res = np.stack([ev.residuals[c][rows] for c in CONSTRAINTS], axis=-1)
+    res = np.stack([ev.residuals[c][rows] for c in ev.residuals], axis=-1)
     return ev.cost[rows], res, ev.violation[rows]
 
 
@@ -103,13 +104,14 @@ def compiled_request(data: KernelData, i: int = 0) -> Request:
     """A :data:`Request` for instance ``i`` through the compiled scorer
     (:mod:`.compiled`)."""
     args = compiled.instance_args(data, i)
-    first = compiled.RES0
+    stability = {v: k for k, v in compiled.STABILITY_CODES.items()}[data.stability]
+    cols = compiled.residual_columns(stability)
 
     def request(pts):
         pts = np.ascontiguousarray(pts, dtype=float)
         out = np.empty((pts.shape[0], compiled.N_OUT))
         compiled.score_instance(pts, args, out)
-        return (out[:, compiled.COST], out[:, first:first + len(CONSTRAINTS)],
+        return (out[:, compiled.COST], out[:, cols],
                 out[:, compiled.VIOLATION])
 
     return request
