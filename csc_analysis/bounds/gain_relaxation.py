@@ -79,7 +79,12 @@ import numpy as np
 from ..model.design import P1Problem
 from ..variants import closed_form
 from ._solver import SolverOptions, solve
-from .global_model import INTERVAL_PAD, ReducedData
+from .global_model import (  # noqa: F401 (capped_intervals, cost_caps: re-exported)
+    INTERVAL_PAD,
+    ReducedData,
+    capped_intervals,
+    cost_caps,
+)
 from .lower_bound import _DirectClarabel, _sqrt_psd
 
 KEPT_CONSTRAINTS: tuple[str, ...] = (
@@ -107,42 +112,6 @@ NODE_SOLVER = SolverOptions(attempts=((cp.CLARABEL, {}),
                                       (cp.CLARABEL, {"max_step_fraction": 0.9}),
                                       (cp.CLARABEL, {"static_regularization_constant": 1e-7})))
 
-def capped_intervals(a_t: np.ndarray, b_t: np.ndarray, keep: float, x0: np.ndarray,
-                     k_lo: np.ndarray, k_hi: np.ndarray, horizon: int,
-                     x_cap: np.ndarray | None = None, u_cap: np.ndarray | None = None,
-                     u0_bounds: tuple[np.ndarray, np.ndarray] | None = None):
-    """Interval bounds (lo, hi) of shape (N+1, n) on the states and (N, m) on the inputs of
-    ``u_t = K x_t``, ``x_{t+1} = A~x_t + keep B~u_t`` for every K in [k_lo, k_hi] whose
-    trajectory stays within the caps ``|x_t| <= x_cap[t]`` (N+1, n) and ``|u_t| <= u_cap``
-    (m,) and ``u_0`` in ``u0_bounds`` (:func:`p1c_input_interval`): interval arithmetic,
-    intersected with the caps at every step (with infinite caps it is
-    :func:`~.global_model.state_intervals`). Widened by ``INTERVAL_PAD`` for rounding.
-    """
-    n, m = a_t.shape[0], b_t.shape[1]
-    x_cap = np.full((horizon + 1, n), np.inf) if x_cap is None else x_cap
-    u_cap = np.full(m, np.inf) if u_cap is None else u_cap
-    xl, xh = [x0.copy()], [x0.copy()]
-    ul_all, uh_all = [], []
-    bk = keep * b_t
-    for t in range(horizon):
-        prods = np.stack([k_lo * xl[t], k_lo * xh[t], k_hi * xl[t], k_hi * xh[t]])
-        ul, uh = prods.min(axis=0).sum(axis=1), prods.max(axis=0).sum(axis=1)
-        pad = INTERVAL_PAD * (np.abs(ul) + np.abs(uh))
-        ul, uh = np.maximum(ul - pad, -u_cap), np.minimum(uh + pad, u_cap)
-        if t == 0 and u0_bounds is not None:
-            ul, uh = np.maximum(ul, u0_bounds[0]), np.minimum(uh, u0_bounds[1])
-        ul_all.append(ul)
-        uh_all.append(uh)
-        lo = (np.minimum(a_t * xl[t], a_t * xh[t]).sum(axis=1)
-              + np.minimum(bk * ul, bk * uh).sum(axis=1))
-        hi = (np.maximum(a_t * xl[t], a_t * xh[t]).sum(axis=1)
-              + np.maximum(bk * ul, bk * uh).sum(axis=1))
-        pad = INTERVAL_PAD * (np.abs(lo) + np.abs(hi))
-        xl.append(np.maximum(lo - pad, -x_cap[t + 1]))
-        xh.append(np.minimum(hi + pad, x_cap[t + 1]))
-    return np.array(xl), np.array(xh), np.array(ul_all), np.array(uh_all)
-
-
 def p1c_input_interval(d: ReducedData) -> tuple[np.ndarray, np.ndarray]:
     """Bounds on the scaled first input ``u_0 = K X^_0/s`` that ``P1c`` implies for every
     gain: with ``F_e >= f_0`` (:func:`~.global_model.fe_floor`) and ``Tr(K'M'PMK) >=
@@ -166,30 +135,6 @@ def p1c_input_interval(d: ReducedData) -> tuple[np.ndarray, np.ndarray]:
     r = np.sqrt(e * np.diag(h_inv))
     pad = 1e-9 * (np.abs(c) + r) + 1e-15
     return c - r - pad, c + r + pad
-
-
-def _cap_from(weight: np.ndarray, budget: float) -> np.ndarray:
-    """``|v_j| <= sqrt(budget (W^-1)_jj)`` on ``v'Wv <= budget`` (W > 0; else inf)."""
-    w = 0.5 * (weight + weight.T)
-    if budget < 0:
-        return np.zeros(w.shape[0])
-    if np.linalg.eigvalsh(w)[0] <= 1e-12 * max(1.0, float(np.abs(w).max())):
-        return np.full(w.shape[0], np.inf)
-    return np.sqrt(budget * np.diag(np.linalg.inv(w))) * (1 + 1e-9)
-
-
-def cost_caps(prob: P1Problem, d: ReducedData, ub_scaled: float):
-    """Caps on |x_t| (N+1, n) and |u_t| (m,) that ``J/s^2 <= ub_scaled`` implies (module
-    docstring); infinite without a finite bound."""
-    n, hor = prob.n_states, prob.horizon
-    if not np.isfinite(ub_scaled):
-        return np.full((hor + 1, n), np.inf), np.full(prob.n_inputs, np.inf)
-    c = ub_scaled - float(d.x0 @ prob.q @ d.x0)
-    x_cap = np.empty((hor + 1, n))
-    x_cap[0] = np.abs(d.x0) * (1 + 1e-9)
-    x_cap[1:hor] = _cap_from(prob.q, c)
-    x_cap[hor] = _cap_from(d.w_terminal * prob.p_terminal, c)
-    return x_cap, _cap_from(prob.r, c)
 
 
 class GainRelaxationProgram:

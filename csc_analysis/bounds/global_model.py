@@ -46,6 +46,7 @@ import numpy as np
 
 from ..model.design import P1Problem, _Constants
 from ..model.sensing import _geometric_sum
+from ..model.stability import uses_theorem4
 from ..variants import closed_form
 
 INTERVAL_PAD = 1e-9  # relative widening of every propagated interval (rounding)
@@ -174,6 +175,125 @@ def state_intervals(a_t: np.ndarray, b_t: np.ndarray, keep: float, x0: np.ndarra
     return np.array(xl), np.array(xh), np.array(ul_all), np.array(uh_all)
 
 
+def capped_intervals(a_t: np.ndarray, b_t: np.ndarray, keep: float, x0: np.ndarray,
+                     k_lo: np.ndarray, k_hi: np.ndarray, horizon: int,
+                     x_cap: np.ndarray | None = None, u_cap: np.ndarray | None = None,
+                     u0_bounds: tuple[np.ndarray, np.ndarray] | None = None):
+    """Interval bounds (lo, hi) of shape (N+1, n) on the states and (N, m) on the inputs of
+    ``u_t = K x_t``, ``x_{t+1} = A~x_t + keep B~u_t`` for every K in [k_lo, k_hi] whose
+    trajectory stays within the caps ``|x_t| <= x_cap[t]`` (N+1, n) and ``|u_t| <= u_cap``
+    (m,) and ``u_0`` in ``u0_bounds`` (:func:`p1c_input_interval`): interval arithmetic,
+    intersected with the caps at every step (with infinite caps it is
+    :func:`~.global_model.state_intervals`). Widened by ``INTERVAL_PAD`` for rounding.
+    """
+    n, m = a_t.shape[0], b_t.shape[1]
+    x_cap = np.full((horizon + 1, n), np.inf) if x_cap is None else x_cap
+    u_cap = np.full(m, np.inf) if u_cap is None else u_cap
+    xl, xh = [x0.copy()], [x0.copy()]
+    ul_all, uh_all = [], []
+    bk = keep * b_t
+    for t in range(horizon):
+        prods = np.stack([k_lo * xl[t], k_lo * xh[t], k_hi * xl[t], k_hi * xh[t]])
+        ul, uh = prods.min(axis=0).sum(axis=1), prods.max(axis=0).sum(axis=1)
+        pad = INTERVAL_PAD * (np.abs(ul) + np.abs(uh))
+        ul, uh = np.maximum(ul - pad, -u_cap), np.minimum(uh + pad, u_cap)
+        if t == 0 and u0_bounds is not None:
+            ul, uh = np.maximum(ul, u0_bounds[0]), np.minimum(uh, u0_bounds[1])
+        ul_all.append(ul)
+        uh_all.append(uh)
+        lo = (np.minimum(a_t * xl[t], a_t * xh[t]).sum(axis=1)
+              + np.minimum(bk * ul, bk * uh).sum(axis=1))
+        hi = (np.maximum(a_t * xl[t], a_t * xh[t]).sum(axis=1)
+              + np.maximum(bk * ul, bk * uh).sum(axis=1))
+        pad = INTERVAL_PAD * (np.abs(lo) + np.abs(hi))
+        xl.append(np.maximum(lo - pad, -x_cap[t + 1]))
+        xh.append(np.minimum(hi + pad, x_cap[t + 1]))
+    return np.array(xl), np.array(xh), np.array(ul_all), np.array(uh_all)
+
+
+def _cap_from(weight: np.ndarray, budget: float) -> np.ndarray:
+    """``|v_j| <= sqrt(budget (W^-1)_jj)`` on ``v'Wv <= budget`` (W > 0; else inf)."""
+    w = 0.5 * (weight + weight.T)
+    if budget < 0:
+        return np.zeros(w.shape[0])
+    if np.linalg.eigvalsh(w)[0] <= 1e-12 * max(1.0, float(np.abs(w).max())):
+        return np.full(w.shape[0], np.inf)
+    return np.sqrt(budget * np.diag(np.linalg.inv(w))) * (1 + 1e-9)
+
+
+def cost_caps(prob: P1Problem, d: ReducedData, ub_scaled: float):
+    """Caps on |x_t| (N+1, n) and |u_t| (m,) that ``J/s^2 <= ub_scaled`` implies (module
+    docstring); infinite without a finite bound."""
+    n, hor = prob.n_states, prob.horizon
+    if not np.isfinite(ub_scaled):
+        return np.full((hor + 1, n), np.inf), np.full(prob.n_inputs, np.inf)
+    c = ub_scaled - float(d.x0 @ prob.q @ d.x0)
+    x_cap = np.empty((hor + 1, n))
+    x_cap[0] = np.abs(d.x0) * (1 + 1e-9)
+    x_cap[1:hor] = _cap_from(prob.q, c)
+    x_cap[hor] = _cap_from(d.w_terminal * prob.p_terminal, c)
+    return x_cap, _cap_from(prob.r, c)
+
+
+#: the mean-square block certifies r(T_K) < rho (1 + MS_RATE_SLACK): a relaxation of <= rho
+MS_RATE_SLACK = 1e-9
+
+
+def add_mean_square_block(mdl, kv, prob: P1Problem, eps: float, k_lo, k_hi) -> None:
+    """Add ``r(T_K(eps)) <= rho`` to a SCIP model with gain variables ``kv`` (m x n), as a
+    relaxation: every gain that meets the condition meets the block, and every gain that
+    meets the block has ``r(T_K) < rho' = rho (1 + MS_RATE_SLACK)`` (or ``rho'`` as an
+    eigenvalue of T_K with a PSD eigenvector, a set of measure zero).
+
+    The block, with ``A_c = A~ + B~K`` and ``T_K(S) = eps A~SA~' + (1-eps) A_c S A_c'``::
+
+        rho' S - T_K(S) = t I,   S = R R',   Tr S = 1,   t >= 0,   W = A_c R,
+
+    R lower triangular (diagonal >= 0), so S >= 0 and every variable is bounded (|S_ij|,
+    |R_ij| <= 1, 0 <= t <= rho'/n, W by interval arithmetic over the gain box). Why it is
+    exact: if ``r(T_K) <= rho < rho'``, ``S = (rho' I - T_K)^{-1}(I)`` is positive definite
+    (Neumann series of a positive operator) and, normalised to trace 1, meets the block with
+    ``t = 1/Tr S > 0``. Conversely ``t > 0`` gives ``rho' S = tI + T_K(S) > 0``, so ``S > 0``
+    and ``T_K(S) < rho' S``, hence ``r(T_K) < rho'``. All constraints are quadratic in
+    (R, W, K) (``A_c S A_c' = W W'``). SCIP's feasibility tolerance only enlarges the set, so
+    its dual bound stays a lower bound.
+    """
+    from pyscipopt import quicksum
+
+    a_t, b_t = prob.a_tilde, prob.b_tilde
+    n, m = a_t.shape[0], b_t.shape[1]
+    rho_p = float(prob.rho[0]) * (1.0 + MS_RATE_SLACK)
+    r = [[mdl.addVar(f"R_{i}_{j}", lb=0.0 if i == j else -1.0, ub=1.0) if j <= i else 0.0
+          for j in range(n)] for i in range(n)]
+    t = mdl.addVar("ms_t", lb=0.0, ub=rho_p / n)
+
+    def s_entry(i, j):  # (R R')_ij
+        return quicksum(r[i][k] * r[j][k] for k in range(min(i, j) + 1))
+
+    mdl.addCons(quicksum(s_entry(i, i) for i in range(n)) == 1.0)
+    # W = A_c R = A~R + B~(K R); interval bounds with |R_kj| <= 1
+    kr_bound = np.maximum(np.abs(k_lo), np.abs(k_hi)).sum(axis=1)  # |(K R)_ij| <= sum_k |K_ik|
+    w = []
+    for i in range(n):
+        row = []
+        for j in range(n):
+            expr = (quicksum(float(a_t[i, k]) * r[k][j] for k in range(j, n) if a_t[i, k] != 0.0)
+                    + quicksum(float(b_t[i, l]) * kv[l][k] * r[k][j] for l in range(m)
+                               for k in range(j, n) if b_t[i, l] != 0.0))
+            bound = (np.abs(a_t[i]).sum() + np.abs(b_t[i]) @ kr_bound) * (1 + 1e-9) + 1e-12
+            wij = mdl.addVar(f"W_{i}_{j}", lb=-bound, ub=bound)
+            mdl.addCons(wij == expr)
+            row.append(wij)
+        w.append(row)
+    for i in range(n):
+        for j in range(i, n):
+            a_s_a = quicksum(float(a_t[i, k] * a_t[j, l]) * s_entry(k, l) for k in range(n)
+                             for l in range(n) if a_t[i, k] != 0.0 and a_t[j, l] != 0.0)
+            w_w = quicksum(w[i][k] * w[j][k] for k in range(n))
+            rhs = t if i == j else 0.0
+            mdl.addCons(rho_p * s_entry(i, j) - eps * a_s_a - (1.0 - eps) * w_w == rhs)
+
+
 @dataclass
 class SCIPModel:
     """A built model and its variable handles."""
@@ -187,22 +307,38 @@ class SCIPModel:
 
 
 def build_model(prob: P1Problem, eps: float,
-                formulation: Formulation = DEFAULT_FORMULATION) -> SCIPModel:
-    """The SCIP model of V(eps) for instance 0 of ``prob`` (module docstring)."""
+                formulation: Formulation = DEFAULT_FORMULATION, *,
+                theorem4: bool | None = None, mean_square: bool = False,
+                cost_cap: float = np.inf) -> SCIPModel:
+    """The SCIP model of V(eps) for instance 0 of ``prob`` (module docstring).
+
+    ``theorem4``: include ``P1c`` (default: where ``prob.stability`` uses it);
+    ``mean_square``: include the exact mean-square condition as the Lyapunov block of
+    :func:`add_mean_square_block` (a relaxation of ``r(T_K(eps)) <= rho``); ``cost_cap``: a
+    verified design's cost U >= min (model units): the states and inputs are then also
+    bounded by what ``J <= U`` implies (:func:`cost_caps`; the optimum has J* <= U, so the
+    model's dual bound stays a lower bound of it).
+    """
     from pyscipopt import Model, quicksum
 
+    if theorem4 is None:
+        theorem4 = uses_theorem4(prob.stability)
     d = reduced_data(prob, eps)
     a_t, b_t, n, m, hor = (prob.a_tilde, prob.b_tilde, prob.n_states, prob.n_inputs,
                            prob.horizon)
     gb = float(prob.gain_bound)
-    rad = gain_radius(d) if formulation.theorem4_gain_bounds else float("inf")
+    rad = gain_radius(d) if formulation.theorem4_gain_bounds and theorem4 else float("inf")
     k_hi = np.full((m, n), min(gb, rad))
     k_lo = -k_hi
     mdl = Model("P1_reduced")
     mdl.hideOutput(True)
     kv = [[mdl.addVar(f"K_{i}_{j}", lb=k_lo[i, j], ub=k_hi[i, j]) for j in range(n)]
           for i in range(m)]
-    if formulation.state_bounds:
+    if formulation.state_bounds and np.isfinite(cost_cap):
+        x_cap, u_cap = cost_caps(prob, d, float(cost_cap) / d.scale**2)
+        xl, xh, ul, uh = capped_intervals(a_t, b_t, d.keep, d.x0, k_lo, k_hi, hor,
+                                          x_cap, u_cap)
+    elif formulation.state_bounds:
         xl, xh, ul, uh = state_intervals(a_t, b_t, d.keep, d.x0, k_lo, k_hi, hor)
     else:
         xl = xh = ul = uh = None
@@ -236,6 +372,12 @@ def build_model(prob: P1Problem, eps: float,
             + d.w_terminal * quad(prob.p_terminal, x[hor]))
     z = mdl.addVar("J", lb=0.0, ub=None)
     mdl.addCons(cost <= z)
+    if mean_square:
+        add_mean_square_block(mdl, kv, prob, d.eps, k_lo, k_hi)
+    if not theorem4:
+        mdl.setObjective(z, "minimize")
+        return SCIPModel(mdl, [kv[i][j] for i in range(m) for j in range(n)], z, d, k_lo,
+                         k_hi)
     # Theorem 4 (P1c) at the estimate
     kk = [kv[i][j] for i in range(m) for j in range(n)]
     t1 = mdl.addVar("t1", lb=0.0, ub=None)

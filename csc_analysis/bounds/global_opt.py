@@ -55,6 +55,12 @@ import numpy as np
 
 from ..errors import InvalidArgumentError
 from ..model.design import P1Problem, evaluate_designs
+from ..model.stability import (
+    lyapunov_certificate,
+    mean_square_rates,
+    uses_mean_square,
+    uses_theorem4,
+)
 from ..validation import check_in_range, check_positive
 from .global_model import DEFAULT_FORMULATION, Formulation, build_model, rate_floor, reduced_data
 from .loss_reduction import REACHABLE, UNREACHABLE, ReachableLoss, reachable_loss, transfer_gain
@@ -77,7 +83,11 @@ class CertifyResult:
     P1 is certified infeasible), ``upper`` the recomputed cost of the best verified design
     (``inf`` when none). ``gap = (upper - lower) / upper``. ``gain`` (m, n), ``w_u``,
     ``w_d`` [Hz] and ``packet_loss`` describe that verified design (None when there is
-    none); ``verified`` says whether a design passed :func:`evaluate_designs`.
+    none); ``verified`` says whether a design passed :func:`evaluate_designs` (and, for the
+    stability conditions with the exact rate, the Lyapunov certificate). ``stability`` is
+    the problem's condition (:mod:`csc_analysis.model.stability`); ``mean_square_rate`` the
+    exact rate r(T_K(eps_c)) of the verified design, whatever the condition (None without
+    one).
     """
 
     status: str
@@ -98,6 +108,8 @@ class CertifyResult:
     checks: dict[str, object] = field(default_factory=dict)
     reason: str = ""
     kind: str = "bound"
+    stability: str = "theorem4"
+    mean_square_rate: float | None = None
 
 
 def solver_version() -> str:
@@ -142,7 +154,45 @@ def _anchors(prob: P1Problem, eps: float, warm, w_u: float, w_d: float) -> list[
         res = scipy.optimize.minimize_scalar(rate, bounds=(0.0, s_max), method="bounded",
                                              options={"xatol": 1e-10 * s_max})
         out.append(res.x * direction)
+    if uses_mean_square(prob.stability):
+        out.extend(_mean_square_anchors(prob, eps))
     return out
+
+
+def _mean_square_anchors(prob: P1Problem, eps: float) -> list[np.ndarray]:
+    """Gains of small exact mean-square rate at loss ``eps``: the loss-aware LQ gain
+    (modified Riccati, :mod:`.loss_aware`) and the rate-minimising gain of the LMI
+    bisection (:func:`~.lmi.best_rate`); None-safe (a failed solve gives no anchor)."""
+    from .lmi import best_rate
+    from .loss_aware import loss_aware_gain
+
+    out = []
+    try:
+        out.append(np.asarray(loss_aware_gain(prob.a_tilde, prob.b_tilde, prob.q, prob.r,
+                                              eps).gain, float))
+    except (ValueError, np.linalg.LinAlgError):
+        pass
+    try:
+        br = best_rate(prob.a_tilde, prob.b_tilde, eps, tol=1e-4)
+        if br.gain is not None:
+            out.append(np.asarray(br.gain, float))
+    except (ValueError, np.linalg.LinAlgError):
+        pass
+    return out
+
+
+def _verified(prob: P1Problem, gain, w_u: float, w_d: float):
+    """The evaluation of ``gain`` at the split, and whether the design passes: every
+    residual <= 0 (:func:`evaluate_designs`), the gain in the box, and, for the stability
+    conditions with the exact rate, ``r(T_K(eps_c)) < rho`` proved by a Lyapunov matrix
+    checked by Cholesky (:func:`~csc_analysis.model.stability.lyapunov_certificate`)."""
+    ev = _evaluate(prob, gain, w_u, w_d)
+    ok = bool(ev.feasible[0, 0]) and _in_box(prob, gain)
+    if ok and uses_mean_square(prob.stability):
+        eps = float(np.clip(ev.packet_loss[0, 0], 0.0, 1.0))
+        ok = lyapunov_certificate(prob.a_tilde, prob.b_tilde, gain, eps,
+                                  float(prob.rho[0])).certified
+    return ev, ok
 
 
 def verify_design(prob: P1Problem, gain, w_u: float, w_d: float, anchors=(),
@@ -150,30 +200,30 @@ def verify_design(prob: P1Problem, gain, w_u: float, w_d: float, anchors=(),
     """Re-evaluate ``gain`` at the split (w_u, w_d) with :func:`evaluate_designs`; if it
     misses a constraint, bisect along the segment to the first feasible anchor.
 
-    Returns ``(gain, cost, packet_loss, how)`` of a design whose every residual is <= 0 and
-    whose gain is in the box, or None. ``how`` is ``"as given"`` or ``"repaired (...)"``.
+    Returns ``(gain, cost, packet_loss, how)`` of a design whose every residual is <= 0,
+    whose gain is in the box and (stability ``mean_square``, ``both``) whose mean-square
+    rate below rho is certified by a Lyapunov matrix (:func:`_verified`), or None. ``how``
+    is ``"as given"`` or ``"repaired (...)"``.
     """
     k = np.clip(np.asarray(gain, float).reshape(prob.n_inputs, prob.n_states),
                 -prob.gain_bound, prob.gain_bound)
-    ev = _evaluate(prob, k, w_u, w_d)
-    if ev.feasible[0, 0] and _in_box(prob, k):
+    ev, ok = _verified(prob, k, w_u, w_d)
+    if ok:
         return k, float(ev.cost[0, 0]), float(ev.packet_loss[0, 0]), "as given"
     for a in anchors:
         a = np.asarray(a, float).reshape(k.shape)
-        ea = _evaluate(prob, a, w_u, w_d)
-        if not (ea.feasible[0, 0] and _in_box(prob, a)):
+        if not _verified(prob, a, w_u, w_d)[1]:
             continue
         lo, hi = 0.0, 1.0  # lo: feasible fraction towards k
         for _ in range(iterations):
             mid = 0.5 * (lo + hi)
-            e = _evaluate(prob, a + mid * (k - a), w_u, w_d)
-            if e.feasible[0, 0]:
+            if _verified(prob, a + mid * (k - a), w_u, w_d)[1]:
                 lo = mid
             else:
                 hi = mid
         kk = a + lo * (k - a)
-        e = _evaluate(prob, kk, w_u, w_d)
-        if e.feasible[0, 0] and _in_box(prob, kk):
+        e, ok = _verified(prob, kk, w_u, w_d)
+        if ok:
             return kk, float(e.cost[0, 0]), float(e.packet_loss[0, 0]), \
                 f"repaired (segment fraction {lo:.12g} towards the solver's point)"
     return None
@@ -232,14 +282,11 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
     if loss.status != REACHABLE:
         return _result(ERROR, prob, t0, tol, loss, solver=solver, solver_status="not run",
                        reason=f"bandwidth part: {loss.reason}")
-    d_lo = reduced_data(prob, loss.eps_lower)
-    floor = rate_floor(d_lo)
-    checks: dict[str, object] = {"rate_floor": floor}
-    if floor > d_lo.rho * (1 + 1e-12):
+    checks: dict[str, object] = {}
+    why_not = _infeasible_by_floor(prob, loss, checks)
+    if why_not:
         return _result(INFEASIBLE, prob, t0, tol, loss, lower=np.inf, solver=solver,
-                       solver_status="not run", checks=checks,
-                       reason=f"Theorem 4's gain-independent floor at the least loss "
-                       f"({floor:.9g}) exceeds rho = {d_lo.rho:g}: no gain meets P1c")
+                       solver_status="not run", checks=checks, reason=why_not)
     # -- the verified warm start at the split
     anchors_up = _anchors(prob, loss.eps_min, None if warm is None else
                           transfer_gain(warm, _warm_loss(warm_eps, loss), loss.eps_min),
@@ -247,41 +294,37 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
     best = None
     if warm is not None:
         best = verify_design(prob, anchors_up[0], loss.w_u, loss.w_d, anchors_up[1:])
-    # -- SCIP on V(eps_lower)
-    sm = build_model(prob, loss.eps_lower, formulation)
-    mdl = sm.model
-    mdl.setParam("limits/gap", gap / 2)
-    mdl.setParam("limits/time", time_limit_s)
-    mdl.setParam("parallel/maxnthreads", 1)
-    tol["feastol"] = float(mdl.getParam("numerics/feastol"))
-    if best is not None:
-        _add_start(mdl, sm, prob, transfer_gain(best[0], best[2], loss.eps_lower))
-    try:
-        with _quiet_stderr():  # SoPlex prints tolerance notes on fd 2 despite hideOutput
-            mdl.optimize()
-    except Exception as exc:  # a crashing solver yields no bound
-        return _result(ERROR, prob, t0, tol, loss, solver=solver, solver_status="crashed",
-                       design=best, checks=checks, reason=f"SCIP failed: "
-                       f"{type(exc).__name__}: {exc}")
-    st = mdl.getStatus()
-    nodes = int(mdl.getNNodes())
-    scale2 = sm.data.scale**2
-    dual = float(mdl.getDualbound()) if st != "infeasible" else np.inf
-    if st != "infeasible" and mdl.isInfinity(-dual):  # stopped before any bound: none
-        dual = -np.inf
-    lower = dual * scale2 * (1 - LOWER_MARGIN) if np.isfinite(dual) else dual
-    if st == "infeasible":
-        return _result(INFEASIBLE, prob, t0, tol, loss, lower=np.inf, solver=solver,
-                       solver_status=st, nodes=nodes, checks=checks,
-                       reason="SCIP proved the reduced problem infeasible at the least loss "
-                       "(this rests on the solver's claim)")
-    for sol in mdl.getSols()[:10]:
-        k = np.array([mdl.getSolVal(sol, v) for v in sm.gain]).reshape(prob.n_inputs,
-                                                                       prob.n_states)
-        cand = verify_design(prob, transfer_gain(k, loss.eps_lower, loss.eps_min), loss.w_u,
-                             loss.w_d, anchors_up)
-        if cand is not None and (best is None or cand[1] < best[1]):
-            best = cand
+    # -- SCIP on V(eps_lower): without the mean-square block first (a relaxation of the
+    #    variants that have it); the block only where that relaxation's designs miss it
+    stages = [False, True] if uses_mean_square(prob.stability) else [False]
+    lower, st, nodes, deadline = -np.inf, "not run", 0, t0 + time_limit_s
+    for with_block in stages:
+        remaining = deadline - time.perf_counter()
+        if with_block and (remaining <= 0 or _bracket_gap(best, lower) <= gap):
+            break
+        stage = _scip_stage(prob, loss, formulation, with_block, best, gap,
+                            max(remaining, 1e-3), anchors_up)
+        if stage.crashed:
+            return _result(ERROR, prob, t0, tol, loss, solver=solver, solver_status="crashed",
+                           design=best, checks=checks, reason=stage.reason)
+        tol["feastol"] = stage.feastol
+        st, nodes = stage.status, nodes + stage.nodes
+        checks[f"scip_{'mean_square_block' if with_block else 'relaxation'}"] = {
+            "status": stage.status, "lower": stage.lower, "nodes": stage.nodes}
+        if stage.status == "infeasible":
+            if best is not None:  # a verified design exists: the solver's claim is wrong
+                return _result(ERROR, prob, t0, tol, loss, solver=solver, solver_status=st,
+                               nodes=nodes, design=best, checks=checks,
+                               reason="SCIP reports the reduced problem infeasible, but a "
+                               "design passed the verification: the solver is not trusted")
+            return _result(INFEASIBLE, prob, t0, tol, loss, lower=np.inf, solver=solver,
+                           solver_status=st, nodes=nodes, checks=checks,
+                           reason="SCIP proved the reduced problem infeasible at the least "
+                           "loss (this rests on the solver's claim)")
+        lower = max(lower, stage.lower)
+        for cand in stage.candidates:
+            if cand is not None and (best is None or cand[1] < best[1]):
+                best = cand
     upper = best[1] if best is not None else np.inf
     if np.isfinite(upper) and lower > upper:
         return _result(ERROR, prob, t0, tol, loss, lower=lower, upper=upper, solver=solver,
@@ -290,18 +333,99 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
                        "bound is not trusted")
     if cross_check:
         checks.update(_convex_check(prob, lower))
-    rel = (upper - lower) / upper if np.isfinite(upper) and upper > 0 else np.inf
-    if st == "timelimit":
+    rel = _bracket_gap(best, lower)
+    if rel <= gap and best is not None:
+        status, why = OPTIMAL, ""
+    elif st == "timelimit" or time.perf_counter() >= deadline:
         status, why = TIME_LIMIT, f"time limit of {time_limit_s:g} s reached"
     elif best is None:
         status, why = ERROR, f"SCIP status {st!r} but no candidate passed the verification"
-    elif rel <= gap:
-        status, why = OPTIMAL, ""
     else:
         status, why = ERROR, (f"SCIP stopped with status {st!r} but the verified bracket has "
                               f"gap {rel:.3g} > {gap:g}")
     return _result(status, prob, t0, tol, loss, lower=lower, upper=upper, solver=solver,
                    solver_status=st, nodes=nodes, design=best, checks=checks, reason=why)
+
+
+def _bracket_gap(best, lower: float) -> float:
+    """(upper - lower) / upper of a verified design ``best`` (None: inf)."""
+    if best is None or not np.isfinite(lower) or not best[1] > 0:
+        return np.inf
+    return (best[1] - lower) / best[1]
+
+
+def _infeasible_by_floor(prob: P1Problem, loss: ReachableLoss, checks: dict) -> str:
+    """The reason why no gain meets the stability condition at any reachable loss, from a
+    floor valid for every gain evaluated at ``eps_lower`` (each floor grows with the loss),
+    or "" when the floors do not exclude every gain. Theorem 4: :func:`rate_floor`; the
+    exact rate: :func:`~.lmi.analytic_rate_lower_bound` (``eps r(A~)^2``, uncontrollable
+    modes, Elia's bound for one input)."""
+    rho = float(prob.rho[0])
+    if uses_theorem4(prob.stability):
+        floor = rate_floor(reduced_data(prob, loss.eps_lower))
+        checks["rate_floor"] = floor
+        if floor > rho * (1 + 1e-12):
+            return (f"Theorem 4's gain-independent floor at the least loss ({floor:.9g}) "
+                    f"exceeds rho = {rho:g}: no gain meets P1c")
+    if uses_mean_square(prob.stability):
+        from .lmi import analytic_rate_lower_bound
+
+        ms_floor, source = analytic_rate_lower_bound(prob.a_tilde, prob.b_tilde,
+                                                     loss.eps_lower)
+        checks["mean_square_floor"] = ms_floor
+        if ms_floor > rho * (1 + 1e-12):
+            return (f"no gain has an exact mean-square rate below {ms_floor:.9g} at the "
+                    f"least loss ({source}), above rho = {rho:g}: no gain meets the "
+                    f"mean-square condition at any reachable loss")
+    return ""
+
+
+@dataclass
+class _Stage:
+    status: str
+    lower: float
+    nodes: int
+    candidates: list
+    feastol: float
+    crashed: bool = False
+    reason: str = ""
+
+
+def _scip_stage(prob: P1Problem, loss: ReachableLoss, formulation: Formulation,
+                with_block: bool, best, gap: float, time_limit_s: float, anchors) -> _Stage:
+    """One SCIP solve of V(eps_lower): the model without (``with_block`` False) or with the
+    mean-square block; its dual bound (with :data:`LOWER_MARGIN`) and its best solutions,
+    each moved to the verified split and verified (:func:`verify_design`)."""
+    cap = best[1] if best is not None and uses_mean_square(prob.stability) else np.inf
+    sm = build_model(prob, loss.eps_lower, formulation, mean_square=with_block, cost_cap=cap)
+    mdl = sm.model
+    mdl.setParam("limits/gap", gap / 2)
+    mdl.setParam("limits/time", time_limit_s)
+    mdl.setParam("parallel/maxnthreads", 1)
+    feastol = float(mdl.getParam("numerics/feastol"))
+    if best is not None:
+        _add_start(mdl, sm, prob, transfer_gain(best[0], best[2], loss.eps_lower))
+    try:
+        with _quiet_stderr():  # SoPlex prints tolerance notes on fd 2 despite hideOutput
+            mdl.optimize()
+    except Exception as exc:  # a crashing solver yields no bound
+        return _Stage("crashed", -np.inf, 0, [], feastol, True,
+                      f"SCIP failed: {type(exc).__name__}: {exc}")
+    st = mdl.getStatus()
+    nodes = int(mdl.getNNodes())
+    if st == "infeasible":
+        return _Stage(st, np.inf, nodes, [], feastol)
+    dual = float(mdl.getDualbound())
+    if mdl.isInfinity(-dual):  # stopped before any bound: none
+        dual = -np.inf
+    lower = dual * sm.data.scale**2 * (1 - LOWER_MARGIN) if np.isfinite(dual) else dual
+    cands = []
+    for sol in mdl.getSols()[:10]:
+        k = np.array([mdl.getSolVal(sol, v) for v in sm.gain]).reshape(prob.n_inputs,
+                                                                       prob.n_states)
+        cands.append(verify_design(prob, transfer_gain(k, loss.eps_lower, loss.eps_min),
+                                   loss.w_u, loss.w_d, anchors))
+    return _Stage(st, lower, nodes, cands, feastol)
 
 
 @contextlib.contextmanager
@@ -359,12 +483,17 @@ def _result(status, prob, t0, tol, loss, *, lower=-np.inf, upper=np.inf, solver=
         w_u, w_d = float(loss.w_u), float(loss.w_d)
     rel = ((upper - lower) / upper if np.isfinite(upper) and upper > 0 and np.isfinite(lower)
            else (0.0 if status == INFEASIBLE else np.inf))
+    ms_rate = None
+    if design is not None:
+        ms_rate = float(mean_square_rates(prob.a_tilde, prob.b_tilde, gain,
+                                          float(np.clip(eps, 0.0, 1.0))))
     return CertifyResult(status=status, lower=float(lower), upper=float(upper), gap=float(rel),
                          gain=gain, w_u=w_u, w_d=w_d, packet_loss=eps,
                          verified=design is not None, nodes=int(nodes),
                          seconds=time.perf_counter() - t0, solver=solver,
                          solver_status=solver_status, tolerances=dict(tol), loss=loss,
-                         checks=dict(checks or {}), reason=reason)
+                         checks=dict(checks or {}), reason=reason, stability=prob.stability,
+                         mean_square_rate=ms_rate)
 
 
 def certify_batch(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 60.0,
