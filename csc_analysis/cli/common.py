@@ -45,15 +45,28 @@ def add_operating_point_arguments(parser: argparse.ArgumentParser) -> None:
                         help="loss threshold D_c,max [s] (default: the scenario's)")
     parser.add_argument("--r", type=int, default=None, metavar="BITS",
                         help="quantization bits r (default: the scenario's)")
+    parser.add_argument("--stability", default=None, metavar="CONDITION",
+                        help="convergence condition of the design problem: theorem4 (P1 as "
+                        "printed), mean_square (the exact rate r(T_K) <= rho instead of "
+                        "P1c) or both (default: the scenario's control.stability)")
 
 
 def operating_point_scenario(args: argparse.Namespace) -> Scenario:
     """:func:`scenario_from_args`, then ``--rho``/``--d-max``/``--r`` where given (validated
     by the scenario, like any ``--set``)."""
+    from ..errors import InvalidArgumentError
+    from ..model.stability import STABILITY_CONDITIONS
+
+    stability = getattr(args, "stability", None)
+    if stability is not None and stability not in STABILITY_CONDITIONS:
+        raise InvalidArgumentError(f"--stability must be one of "
+                                   f"{', '.join(STABILITY_CONDITIONS)}, got {stability!r}")
     sc = scenario_from_args(args)
     over = {key: value for key, value in (("control.rho", args.rho),
                                           ("network.d_max_s", args.d_max),
-                                          ("sensing.bits", args.r)) if value is not None}
+                                          ("sensing.bits", args.r),
+                                          ("control.stability", stability))
+            if value is not None}
     return sc.with_overrides(over) if over else sc
 
 

@@ -19,8 +19,9 @@ from ..common import (
 )
 
 NAME = "certify"
-HELP = ("certify P1's global optimum: a verified bracket [lower, upper] from a spatial "
-        "branch and bound (SCIP), and the DE design's certified gap")
+HELP = ("certify the design problem's global optimum (P1, or its stability variants with "
+        "--stability): a verified bracket [lower, upper] from a spatial branch and bound "
+        "(SCIP), and the DE design's certified gap")
 
 
 def add_certify_arguments(p: argparse.ArgumentParser, *, prefix: str = "") -> None:
@@ -59,6 +60,7 @@ def certificate(prob: P1Problem, de, gap: float, time_limit_s: float) -> dict:
         "solver_status": res.solver_status, "reason": res.reason,
         "tolerances": res.tolerances, "checks": res.checks,
         "loss_bracket": (None if res.loss is None else [res.loss.eps_lower, res.loss.eps_min]),
+        "stability": res.stability, "mean_square_rate": res.mean_square_rate,
     }
 
 

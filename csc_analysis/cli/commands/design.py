@@ -56,7 +56,8 @@ def design(args: argparse.Namespace) -> dict:
     out = {
         "optimizer": res.optimizer, "engine": res.engine, "variant": variant, "seed": res.seed,
         "rho": sc.control.rho, "d_max": sc.network.d_max_s, "bits": sc.sensing.bits,
-        "feasible": res.feasible, "violated": res.violated, "kind": res.kind,
+        "stability": prob.stability, "feasible": res.feasible, "violated": res.violated,
+        "kind": res.kind,
         "gain": res.gain.ravel().tolist(), "w_u": res.w_u, "w_d": res.w_d,
         "cost": res.cost, "packet_loss": res.packet_loss, "rate_bound": res.rate_bound,
         "residuals": res.residuals, "violation": res.violation,
@@ -74,7 +75,9 @@ def design(args: argparse.Namespace) -> dict:
         out["stable"] = rate < 1.0
         out["stability_note"] = ("mean-square stable" if rate < 1.0 else
                                  "NOT mean-square stable: P1 asks for a one-step decrease at "
-                                 "the estimate, not for closed-loop stability")
+                                 "the estimate, not for closed-loop stability"
+                                 if prob.stability == "theorem4" else
+                                 "NOT mean-square stable")
     else:  # eps_c outside [0, 1] (P1e violated): no loss probability to analyse
         out["mean_square_rate"], out["stable"] = None, None
         out["stability_note"] = f"packet_loss = {res.packet_loss:g} is not a probability"

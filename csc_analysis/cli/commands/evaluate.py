@@ -8,6 +8,7 @@ import numpy as np
 
 from ...model import convergence, links, queues, sensing
 from ...model.design import P1Problem, evaluate_design
+from ...model.stability import mean_square_rates
 from ..common import (
     add_operating_point_arguments,
     add_scenario_arguments,
@@ -88,6 +89,12 @@ def evaluate(args: argparse.Namespace) -> dict:
             "terminal_weight": prob.p_terminal.tolist(),
             "residuals": {name: float(r[0, 0]) for name, r in ev.residuals.items()},
             "feasible": bool(ev.feasible[0, 0]),
+            "stability": prob.stability,
+            # the exact rate and its residual whatever the condition (reported, counted in
+            # "feasible" only where the stability condition uses it)
+            "mean_square_rate": float(mean_square_rates(pl.a_tilde, pl.b_tilde, k, eps_c)),
+            "mean_square_residual": float(mean_square_rates(pl.a_tilde, pl.b_tilde, k, eps_c)
+                                          - sc.control.rho),
         })
     return out
 
