@@ -174,8 +174,9 @@ def _mean_square_anchors(prob: P1Problem, eps: float) -> list[np.ndarray]:
         pass
     try:
         br = best_rate(prob.a_tilde, prob.b_tilde, eps, tol=1e-4)
-        if br.gain is not None:
-            out.append(np.asarray(br.gain, float))
+        if br.gain is not None:  # and its projection on the gain box
+            g = np.asarray(br.gain, float)
+            out += [g, np.clip(g, -prob.gain_bound, prob.gain_bound)]
     except (ValueError, np.linalg.LinAlgError):
         pass
     return out
@@ -420,6 +421,8 @@ def _scip_stage(prob: P1Problem, loss: ReachableLoss, formulation: Formulation,
         dual = -np.inf
     lower = dual * sm.data.scale**2 * (1 - LOWER_MARGIN) if np.isfinite(dual) else dual
     cands = []
+    if best is not None:  # the best verified design so far is a feasible anchor too
+        anchors = [best[0], *anchors]
     for sol in mdl.getSols()[:10]:
         k = np.array([mdl.getSolVal(sol, v) for v in sm.gain]).reshape(prob.n_inputs,
                                                                        prob.n_states)
