@@ -22,6 +22,13 @@ Randomness: the only random input is a pair of unit-rate exponentials per trial 
 not depend on how trials are batched, and a shorter run is a prefix of a longer one. Draws
 can be injected (hand-computed tests, common random numbers across designs).
 
+Option ``dither`` (off by default; not the paper's loop): subtractive dither, step 1 becomes
+``X^_t = quantize(X_t + d_t) - d_t`` with d_t uniform on one cell, independent across
+components, steps and trials (from its own stream, ``SeedSequence(seed, spawn_key=(i, 1))``,
+so the delays are the same with and without it). Inside the box the error X^_t - X_t is then
+uniform on the cell and independent of X_t (Schuchman 1964): the loop is exactly the linear
+system with white quantization noise of :mod:`csc_analysis.simulate.floor`.
+
 Metrics (Section IV): state distance ``X_t'QX_t``; control energy ``U'RU`` counted either
 as ``delivered`` (eta U_applied' R U_applied, what the actuator applies) or ``commanded``
 ((K X^_t)' R (K X^_t), the command computed for step t whether or not it arrives); the
@@ -73,6 +80,7 @@ class SimulationOptions:
         every k steps with the current estimates (MODEL.md section 3, the option).
     confidence : level of the confidence band of the mean (normal approximation).
     upper_quantile : the upper quantile reported beside the median.
+    dither : subtractive dither before the quantizer (module docstring; needs ``quantize``).
     """
 
     trials: int = 500
@@ -84,6 +92,7 @@ class SimulationOptions:
     resolve_every: int = 0
     confidence: float = 0.95
     upper_quantile: float = 0.9
+    dither: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "trials", check_positive_int("trials", self.trials))
@@ -92,6 +101,9 @@ class SimulationOptions:
             object.__setattr__(self, name, check_nonnegative_int(name, getattr(self, name)))
         check_in_range("confidence", self.confidence, 0.0, 1.0, low_open=True, high_open=True)
         check_in_range("upper_quantile", self.upper_quantile, 0.5, 1.0, high_open=True)
+        if self.dither and not self.quantize:
+            raise InvalidArgumentError("dither needs quantize = True (it dithers the quantizer), "
+                                       "got dither = True, quantize = False")
 
     @classmethod
     def from_scenario(cls, scenario, **changes) -> SimulationOptions:
@@ -104,10 +116,15 @@ class SimulationOptions:
 
 @dataclass(frozen=True, eq=False)
 class Draws:
-    """Unit-rate exponentials ``e_u``, ``e_d`` of shape (trials, steps); D_i = e_i / mu_i."""
+    """Unit-rate exponentials ``e_u``, ``e_d`` of shape (trials, steps); D_i = e_i / mu_i.
+
+    ``dither`` (trials, steps, n), only for ``SimulationOptions.dither``: uniform on
+    [-1/2, 1/2), in cell widths (:meth:`dithered`).
+    """
 
     uplink: np.ndarray
     downlink: np.ndarray
+    dither: np.ndarray | None = None
 
     @classmethod
     def generate(cls, seed: int, trials: int, steps: int, first_trial: int = 0) -> Draws:
@@ -117,6 +134,16 @@ class Draws:
             ss = np.random.SeedSequence(seed, spawn_key=(first_trial + j,))
             rows[j] = np.random.default_rng(ss).standard_exponential((steps, 2))
         return cls(uplink=rows[:, :, 0], downlink=rows[:, :, 1])
+
+    def dithered(self, seed: int, n_states: int, first_trial: int = 0) -> Draws:
+        """These delays with a dither drawn for trial i from ``SeedSequence(seed,
+        spawn_key=(i, 1))`` (a stream of its own), shape (trials, steps, n_states)."""
+        trials, steps = self.shape
+        dith = np.empty((trials, steps, n_states))
+        for j in range(trials):
+            ss = np.random.SeedSequence(seed, spawn_key=(first_trial + j, 1))
+            dith[j] = np.random.default_rng(ss).random((steps, n_states)) - 0.5
+        return Draws(uplink=self.uplink, downlink=self.downlink, dither=dith)
 
     @classmethod
     def from_delays(cls, uplink_delay_s, downlink_delay_s, mu_u, mu_d) -> Draws:
@@ -271,6 +298,11 @@ def simulate_closed_loop(scenario, design: LoopDesign, options: SimulationOption
     elif draws.uplink.shape != (b, steps) or draws.downlink.shape != (b, steps):
         raise DimensionError(f"draws: expected shape {(b, steps)} but found "
                              f"{draws.uplink.shape}, {draws.downlink.shape}")
+    if opt.dither and draws.dither is None:
+        draws = draws.dithered(opt.seed, scenario.plant.n_states, opt.first_trial)
+    if opt.dither and draws.dither.shape != (b, steps, scenario.plant.n_states):
+        raise DimensionError(f"draws.dither: expected shape {(b, steps, scenario.n_states)} "
+                             f"but found {draws.dither.shape}")
     if opt.resolve_every and redesign is None:
         raise InvalidArgumentError("resolve_every > 0 needs a redesign hook, got None")
     pl, w = scenario.plant, scenario.weights
@@ -278,6 +310,7 @@ def simulate_closed_loop(scenario, design: LoopDesign, options: SimulationOption
     n, horizon, t_d = pl.n_states, scenario.control.horizon, pl.sample_time_s
     lo, hi, bits = scenario.sensing.box_lower, scenario.sensing.box_upper, scenario.sensing.bits
     d_max = scenario.network.d_max_s
+    cell = (np.asarray(hi, float) - np.asarray(lo, float)) / 2.0**bits
 
     def prepare(dsg: LoopDesign):
         g = _command_gains(dsg, a_t, b_t, horizon, b)
@@ -298,7 +331,13 @@ def simulate_closed_loop(scenario, design: LoopDesign, options: SimulationOption
         dist[:, t] = np.einsum("bi,ij,bj->b", x, q, x)
         if states is not None:
             states[:, t] = x
-        if opt.quantize:
+        if opt.dither:
+            shift = draws.dither[:, t] * cell
+            x_hat, sat = _quantize(x + shift, lo, hi, bits)
+            x_hat = x_hat - shift
+            sat_all[:, t] = sat.any(axis=1)
+            sat_comp += sat.sum(axis=0)
+        elif opt.quantize:
             x_hat, sat = _quantize(x, lo, hi, bits)
             sat_all[:, t] = sat.any(axis=1)
             sat_comp += sat.sum(axis=0)
