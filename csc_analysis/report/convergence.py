@@ -58,7 +58,8 @@ def side_by_side_caption(result) -> str:
             f"{opt.confidence:.0%} band (solid), the floor E[X'QX] of the white-noise model "
             "(dashed; exact for white quantization noise, the deterministic quantizer differs "
             "where the state sits within a few cells) and that model's expected curves "
-            "(dotted); in (b) the dashed line has the floor's cost per step as its slope. "
+            "(dotted); in (b) the dashed line over the tail window has the floor's cost per "
+            "step as its slope. "
             f"Tail level: steps t >= {result.tail_start}, mean over trials +- its standard error. ")
     return head + "; ".join(_design_sentence(r, result.tolerance) for r in result.runs) + "."
 
@@ -86,8 +87,10 @@ def side_by_side_figure(result, path: str | Path | None = None):
         axes[1].plot(t, _positive(r.model_accumulated_cost), ":", color=colour, linewidth=1.2)
         if r.converges:
             axes[0].axhline(r.floor, color=colour, linestyle="--", linewidth=1.0)
-            end = r.model_accumulated_cost[-1]  # the asymptote: slope = floor cost per step
-            axes[1].plot(t, _positive(end + r.floor_cost_rate * (t - t[-1])), "--",
+            # the asymptote over the tail window: slope = the floor's cost per step
+            tt = t[t >= max(result.tail_start, 1)]
+            end = r.model_accumulated_cost[-1]
+            axes[1].plot(tt, _positive(end + r.floor_cost_rate * (tt - t[-1])), "--",
                          color=colour, linewidth=1.0)
         axes[1].plot(t, _positive(ac.mean), color=colour, label=r.spec.name)
         axes[1].fill_between(t, _positive(ac.ci_low), _positive(ac.ci_high), color=colour,
@@ -101,7 +104,7 @@ def side_by_side_figure(result, path: str | Path | None = None):
         ax.set_yscale("log")
         ax.set_xlabel(_TIME)
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, loc="upper right")
     if path is not None:
         fig.savefig(path, dpi=110)
         plt.close(fig)
