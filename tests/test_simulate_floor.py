@@ -93,7 +93,7 @@ def delayed():
 
 
 def test_delivery_probabilities_by_quadrature(delayed):
-    sc, mu_u, mu_d, p = delayed
+    _, mu_u, mu_d, p = delayed
     got = delivery_probabilities(0.25, 0.1, 10, mu_u, mu_d)
     assert got.shape == (10,)
     np.testing.assert_allclose(got[:3], p, rtol=1e-10, atol=1e-14)

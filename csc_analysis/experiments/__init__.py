@@ -7,5 +7,7 @@
   numbers, exact loss-only curves) and the resumable run of all of them (:mod:`.store`);
 * :mod:`.figures` -- the three panels of Figs. ``Dc_sim``, ``Rho_sim``, ``R_sim`` plus the
   loss rate, PNG and SVG;
-* :mod:`.claims` -- the explicit rules that turn results into verdicts on C1-C11.
+* :mod:`.claims` -- the explicit rules that turn results into verdicts on C1-C11;
+* :mod:`.side_by_side` -- several designs of one scenario simulated together, each against
+  its floor (:mod:`csc_analysis.simulate.floor`); figure in :mod:`csc_analysis.report.convergence`.
 """

@@ -5,6 +5,8 @@
   delay-compensated command sequence, ``StateFunc``; vectorised over trials.
 * :mod:`.moments` -- exact second moments E[X_t X_t'] of the loss-only model (no
   quantisation, no delay), the reference the Monte Carlo is held against.
+* :mod:`.floor` -- the stationary second moment the quantizer's error leaves behind (white
+  noise model, exact for the dithered loop), batched over gains.
 * :mod:`.packet_queue`, :mod:`.qos` -- packet-level tandem queues (another issue).
 
 Nothing is imported eagerly here: import the submodule you need.
