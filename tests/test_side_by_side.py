@@ -153,3 +153,20 @@ def test_bad_input(table2, designs):
         simulate_side_by_side(table2, one, SimulationOptions(trials=1, steps=5))
     with pytest.raises(InvalidArgumentError, match="each design"):
         simulate_side_by_side(table2, ["x"], small)
+    with pytest.raises(InvalidArgumentError, match="quantize must be True"):
+        simulate_side_by_side(table2, one, SimulationOptions(trials=2, steps=5, quantize=False))
+
+
+def test_design_from_a_solver_result(designs):
+    from types import SimpleNamespace
+
+    d = designs[0]
+    res = SimpleNamespace(gain=d.gain, w_u=d.w_u, w_d=d.w_d, packet_loss=d.loss,
+                          status="optimal")
+    spec = DesignSpec.from_result("mean_square", res)
+    assert spec.name == "mean_square" and spec.loss == d.loss
+    np.testing.assert_array_equal(spec.gain, d.gain)
+    none = SimpleNamespace(gain=None, w_u=None, w_d=None, packet_loss=None,
+                           status="infeasible", reason="rho unreachable")
+    with pytest.raises(InvalidArgumentError, match=r"infeasible.*rho unreachable"):
+        DesignSpec.from_result("both", none)

@@ -21,6 +21,7 @@ from scipy.integrate import quad
 from csc_analysis.bounds.loss_aware import loss_aware_gain
 from csc_analysis.bounds.mean_square import mean_square_rate
 from csc_analysis.errors import DimensionError, InvalidArgumentError
+from csc_analysis.model.design import P1Problem
 from csc_analysis.scenario import from_dict
 from csc_analysis.simulate.closed_loop import (
     Draws,
@@ -30,6 +31,7 @@ from csc_analysis.simulate.closed_loop import (
 )
 from csc_analysis.simulate.floor import (
     delivery_probabilities,
+    design_floors,
     floor_of_loop,
     noise_model_curves,
     quantization_floor,
@@ -247,6 +249,29 @@ def test_delay_compensated_floor_against_dithered_monte_carlo(delayed):
     wrong = quantization_floor(sc, [[-5.0]], eps, mu_u=mu_u, mu_d=mu_d,
                                compensate_delay=False).state_distance
     assert abs(mean - wrong) > N_SE * se
+
+
+def test_design_floors_per_instance(agv):
+    """The sweep's layout (I instances x P designs, per-instance r and D_c,max) against the
+    scenario-level floor of each loop, which the closed forms above hold."""
+    sc, loop, _ = agv
+    scs = [sc, sc.with_overrides({"sensing.bits": 4, "network.d_max_s": 0.25})]
+    prob = P1Problem.from_scenarios(scs)
+    k = np.asarray(loop.gain)
+    gains = np.broadcast_to(np.stack([k, 0.5 * k, np.zeros((1, 3)), k]), (2, 4, 1, 3))
+    w_u = np.array([[SPLIT[0], 6e5, SPLIT[0], 1.0]] * 2)  # 1 Hz: outside Theorem 1's domain
+    w_d = np.array([[SPLIT[1], 8e5, SPLIT[1], 1.0]] * 2)
+    fl = design_floors(prob, gains, w_u, w_d)
+    assert fl.state_distance.shape == (2, 4)
+    for i in range(2):
+        for j in range(3):
+            one = floor_of_loop(scs[i], LoopDesign.from_bandwidth(scs[i], gains[i, j],
+                                                                  w_u[i, j], w_d[i, j]))
+            assert fl.state_distance[i, j] == pytest.approx(float(one.state_distance),
+                                                            rel=1e-9), (i, j)
+        assert fl.state_distance[i, 2] == np.inf and "not mean-square" in fl.reason[i, 2]
+        assert fl.state_distance[i, 3] == np.inf and "domain of Theorem 1" in fl.reason[i, 3]
+    assert fl.delivery[1, 0, 1] > 0.1 and fl.delivery[0, 0, 1] == 0.0  # tau = 1 at 0.25 s
 
 
 def test_bad_input(agv, delayed):

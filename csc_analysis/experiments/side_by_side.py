@@ -78,6 +78,19 @@ class DesignSpec:
         object.__setattr__(self, "loss", float(check_probability("loss", self.loss)))
         object.__setattr__(self, "gain", np.asarray(self.gain, dtype=float))
 
+    @classmethod
+    def from_result(cls, name: str, result) -> DesignSpec:
+        """The design of a solver result that carries ``gain``, ``w_u``, ``w_d`` and
+        ``packet_loss`` (:class:`~csc_analysis.bounds.global_opt.CertifyResult`,
+        :class:`~csc_analysis.optimize.p1.DEResult`); a result without a design (gain None:
+        infeasible, or no verified incumbent) is refused, naming its status and reason."""
+        if getattr(result, "gain", None) is None:
+            status = getattr(result, "status", "unknown")
+            why = getattr(result, "reason", "") or "no design"
+            raise InvalidArgumentError(f"design {name!r}: the result has no design to simulate "
+                                       f"(status {status!r}: {why})")
+        return cls(name, result.gain, result.w_u, result.w_d, result.packet_loss)
+
 
 @dataclass(frozen=True, eq=False)
 class DesignRun:
@@ -216,6 +229,10 @@ def simulate_side_by_side(scenario, designs: Sequence, options: SimulationOption
                                          low_open=True, high_open=True))
     tolerance = check_tolerance("tolerance", tolerance)
     opt = default_options() if options is None else options
+    if not opt.quantize:
+        raise InvalidArgumentError("options.quantize must be True: the floor is what the "
+                                   "quantizer leaves (without it every stable loop goes to 0), "
+                                   "got quantize = False")
     if opt.trials < 2:
         raise InvalidArgumentError(f"options.trials must be >= 2 (a standard error needs two), "
                                    f"got {opt.trials}")

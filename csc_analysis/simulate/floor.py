@@ -91,7 +91,8 @@ class QuantizationFloor:
     rate (...) : r(T_K), the exact mean-square rate of this loop [1 per step].
     stable (...) : r(T_K) < 1.
     reason (...) : "" where stable, else why there is no floor (object array of str).
-    noise_covariance (n, n) : Sigma_e [state units^2]; forcing (..., n, n) : W.
+    noise_covariance (n, n) (per design, (..., n, n), from :func:`design_floors`) : Sigma_e
+        [state units^2]; forcing (..., n, n) : W.
     delivery (..., N) : ``P(eta = 1, tau = j)``; the loss is ``1 - delivery.sum(-1)``.
     """
 
@@ -127,14 +128,14 @@ def delivery_probabilities(d_max_s, sample_time_s, horizon: int, mu_u=None, mu_d
                            loss=None, compensate_delay: bool = True) -> np.ndarray:
     """``P(eta = 1, tau = j)`` for j = 0..N-1, shape (..., N) (assumption 3 of the module).
 
-    With ``mu_u``, ``mu_d`` [1/s] (broadcasting arrays) the delays are Exp(mu_i) and the
-    entry delivered is ``min(floor(D_c / T_d), N - 1)`` for ``D_c <= D_c,max`` (``delay_index``
-    of the simulator), the loss ``P(D_c > D_c,max)`` (Theorem 2, ``epsilon_cResult``).
-    Without them, ``loss`` (eps) is the loss and every delivered command is entry 0, which is
-    the simulated loop only when D_c,max <= T_d or ``compensate_delay`` is False (else
-    :class:`~csc_analysis.errors.InvalidArgumentError`).
+    With ``mu_u``, ``mu_d`` [1/s] (arrays broadcasting with ``d_max_s``) the delays are
+    Exp(mu_i) and the entry delivered is ``min(floor(D_c / T_d), N - 1)`` for
+    ``D_c <= D_c,max`` (``delay_index`` of the simulator), the loss ``P(D_c > D_c,max)``
+    (Theorem 2, ``epsilon_cResult``). Without them, ``loss`` (eps) is the loss and every
+    delivered command is entry 0, which is the simulated loop only when D_c,max <= T_d or
+    ``compensate_delay`` is False (else :class:`~csc_analysis.errors.InvalidArgumentError`).
     """
-    d = float(check_positive("d_max_s", d_max_s, "s"))
+    d = check_positive("d_max_s", d_max_s, "s")
     t_d = float(check_positive("sample_time_s", sample_time_s, "s"))
     horizon = check_positive_int("horizon", horizon)
     if mu_u is None or mu_d is None:
@@ -142,30 +143,31 @@ def delivery_probabilities(d_max_s, sample_time_s, horizon: int, mu_u=None, mu_d
             raise InvalidArgumentError("mu_u and mu_d must be given together, got one of them")
         if loss is None:
             raise InvalidArgumentError("loss is required when mu_u, mu_d are not given")
-        if compensate_delay and d > t_d:
+        if compensate_delay and np.any(d > t_d):
             raise InvalidArgumentError(
-                f"with D_c,max = {d:g} s > T_d = {t_d:g} s delivered commands use entries "
-                "tau > 0 whose probabilities depend on the delays: give mu_u and mu_d [1/s]")
+                f"with D_c,max = {float(np.max(d)):g} s > T_d = {t_d:g} s delivered commands "
+                "use entries tau > 0 whose probabilities depend on the delays: give mu_u and "
+                "mu_d [1/s]")
         eps = check_probability("loss", loss)
-        out = np.zeros((*eps.shape, horizon))
+        out = np.zeros((*np.broadcast_shapes(eps.shape, d.shape), horizon))
         out[..., 0] = 1.0 - eps
         return out
     mu_u = check_positive("mu_u", mu_u, "1/s")
     mu_d = check_positive("mu_d", mu_d, "1/s")
-    mu_u, mu_d = np.broadcast_arrays(mu_u, mu_d)
-    survival = lambda x: (np.ones_like(mu_u) if x <= 0.0  # noqa: E731
-                          else _packet_loss_derived(mu_u, mu_d, x))
+    return _delivery(d, t_d, horizon, mu_u, mu_d, compensate_delay)
+
+
+def _delivery(d, t_d, horizon, mu_u, mu_d, compensate_delay):
+    mu_u, mu_d, d = np.broadcast_arrays(mu_u, mu_d, d)
     out = np.zeros((*mu_u.shape, horizon))
-    lost = survival(d)
+    survival = lambda x: _packet_loss_derived(mu_u, mu_d, x)  # noqa: E731  P(D_c > x)
     if not compensate_delay:
-        out[..., 0] = 1.0 - lost
+        out[..., 0] = 1.0 - survival(d)
         return out
     for j in range(horizon):  # N (= 10) entries at most
         start = j * t_d
-        if start >= d:
-            break
-        end = d if j == horizon - 1 else min((j + 1) * t_d, d)
-        out[..., j] = survival(start) - survival(end)
+        end = d if j == horizon - 1 else np.minimum((j + 1) * t_d, d)
+        out[..., j] = np.where(start < d, survival(np.minimum(start, d)) - survival(end), 0.0)
     return out
 
 
@@ -181,9 +183,8 @@ def _check_inputs(scenario, gain, loss):
     return k, eps, batch
 
 
-def _modes(scenario, k, eps, p):
+def _modes(a_t, b_t, k, eps, p):
     """``G_tau = K A_K^tau`` (..., N, m, n) for the entries with p_tau > 0 anywhere."""
-    a_t, b_t = scenario.plant.a_tilde, scenario.plant.b_tilde
     used = int(np.max(np.nonzero(np.any(p.reshape(-1, p.shape[-1]) > 0, axis=0))[0],
                       initial=0)) + 1
     a_k = a_t + (1.0 - eps)[..., None, None] * np.einsum("ij,...jk->...ik", b_t, k)
@@ -204,7 +205,7 @@ def _operator_and_forcing(a_t, b_t, g, p, sigma):
     t_op = (lost[..., None, None] * np.kron(a_t, a_t)
             + np.einsum("...t,...tij->...ij", p, kron_m))
     bg = np.einsum("ij,...tjk->...tik", b_t, g)
-    w = np.einsum("...t,...tij,jk,...tlk->...il", p, bg, sigma, bg)
+    w = np.einsum("...t,...tij,...jk,...tlk->...il", p, bg, sigma, bg)
     return t_op, w
 
 
@@ -238,15 +239,15 @@ def quantization_floor(scenario, gain, loss, *, mu_u=None, mu_d=None,
         raise DimensionError(f"mu_u, mu_d: shape {p.shape[:-1]} does not broadcast with the "
                              f"batch shape {batch} of gain and loss") from exc
     sigma = quantization_noise_covariance(sens.box_lower, sens.box_upper, sens.bits)
-    return _floor(scenario, np.broadcast_to(k, (*batch, *k.shape[-2:])),
+    pl, w = scenario.plant, scenario.weights
+    return _floor(pl.a_tilde, pl.b_tilde, w.q, w.r, np.broadcast_to(k, (*batch, *k.shape[-2:])),
                   np.broadcast_to(eps, batch), np.broadcast_to(p, (*batch, p.shape[-1])), sigma)
 
 
-def _floor(scenario, k, eps, p, sigma) -> QuantizationFloor:
-    a_t, b_t = scenario.plant.a_tilde, scenario.plant.b_tilde
-    q, r = scenario.weights.q, scenario.weights.r
+def _floor(a_t, b_t, q, r, k, eps, p, sigma) -> QuantizationFloor:
+    """The kernel: gains k (..., m, n), eps (...), p (..., N), sigma (n, n) or (..., n, n)."""
     n = a_t.shape[0]
-    g, p_used = _modes(scenario, k, eps, p)
+    g, p_used = _modes(a_t, b_t, k, eps, p)
     t_op, w = _operator_and_forcing(a_t, b_t, g, p_used, sigma)
     rate = np.max(np.abs(np.linalg.eigvals(t_op)), axis=-1)
     stable = rate < 1.0 - STABILITY_MARGIN
@@ -281,6 +282,54 @@ def floor_of_loop(scenario, design, compensate_delay: bool = True) -> Quantizati
     loop :func:`.closed_loop.simulate_closed_loop` runs with that design."""
     return quantization_floor(scenario, design.gain, design.packet_loss, mu_u=design.mu_u,
                               mu_d=design.mu_d, compensate_delay=compensate_delay)
+
+
+def design_floors(problem, gains, w_u, w_d, compensate_delay: bool = True
+                  ) -> QuantizationFloor:
+    """The floor of every design of a batch of P1 instances (the sweep's layout).
+
+    Parameters
+    ----------
+    problem : :class:`~csc_analysis.model.design.P1Problem` (I instances: per-instance box,
+        r, D_c,max and links; shared plant, Q, R, N, T_d).
+    gains : K, shape (I, P, m, n); w_u, w_d : W_u, W_d [Hz], shape (I, P).
+    compensate_delay : as :class:`.closed_loop.SimulationOptions`.
+
+    Returns
+    -------
+    :class:`QuantizationFloor` of shape (I, P). mu_u, mu_d and eps_c come from
+    :func:`~csc_analysis.model.design.evaluate_designs` (Theorems 1-2 in the problem's
+    variant), as :meth:`.closed_loop.LoopDesign.from_bandwidth` forms them; a design outside
+    Theorem 1's domain (no positive service rate) has no floor (+inf, with the reason).
+    """
+    from ..model.design import evaluate_designs
+
+    ev = evaluate_designs(problem, gains, w_u, w_d)
+    k = np.asarray(gains, dtype=float)
+    ok = (np.isfinite(ev.mu_u) & np.isfinite(ev.mu_d) & (ev.mu_u > 0) & (ev.mu_d > 0)
+          & np.isfinite(ev.packet_loss))
+    mu_u = np.where(ok, ev.mu_u, 1.0)
+    mu_d = np.where(ok, ev.mu_d, 2.0)
+    eps = np.clip(np.where(ok, ev.packet_loss, 1.0), 0.0, 1.0)
+    d = np.asarray(problem.d_max_s, dtype=float)[:, None]
+    p = _delivery(d, float(problem.sample_time_s), int(problem.horizon), mu_u, mu_d,
+                  compensate_delay)
+    h = (np.asarray(problem.box_upper, float) - np.asarray(problem.box_lower, float)
+         ) / 2.0 ** np.asarray(problem.bits, float)[:, None]
+    sigma = (h[:, :, None] * np.eye(problem.n_states) * h[:, None, :] / 12.0)[:, None]
+    fl = _floor(problem.a_tilde, problem.b_tilde, problem.q, problem.r, k, eps, p, sigma)
+    if ok.all():
+        return fl
+    bad = ~ok
+    fl.reason[bad] = "outside the domain of Theorem 1 (no positive service rate): no loop"
+    inf = lambda a: np.where(bad, np.inf, a)  # noqa: E731
+    return QuantizationFloor(
+        state_distance=inf(fl.state_distance), mean_square=inf(fl.mean_square),
+        second_moment=np.where(bad[..., None, None], np.inf, fl.second_moment),
+        energy={key: inf(v) for key, v in fl.energy.items()},
+        cost_rate={key: inf(v) for key, v in fl.cost_rate.items()}, rate=fl.rate,
+        stable=fl.stable & ok, reason=fl.reason, noise_covariance=fl.noise_covariance,
+        forcing=fl.forcing, delivery=fl.delivery)
 
 
 @dataclass(frozen=True, eq=False)
@@ -320,7 +369,7 @@ def noise_model_curves(scenario, gain, loss, steps: int, *, mu_u=None, mu_d=None
     eps = np.broadcast_to(eps, batch)
     p = np.broadcast_to(p, (*batch, p.shape[-1]))
     sigma = quantization_noise_covariance(sens.box_lower, sens.box_upper, sens.bits)
-    g, p_used = _modes(scenario, k, eps, p)
+    g, p_used = _modes(a_t, b_t, k, eps, p)
     t_op, w = _operator_and_forcing(a_t, b_t, g, p_used, sigma)
     n = a_t.shape[0]
     grg = np.einsum("...tji,jk,...tkl->...til", g, scenario.weights.r, g)
