@@ -55,8 +55,8 @@ high-resolution approximation, good when the stationary state spreads over many 
 biased when it sits within a few: at Table II (r = 6, a symmetric box, so X = 0 is a cell
 boundary and the nearest reconstructions are +-h/2) a converged loop lives in the cells next
 to 0, where |e_i| is close to h_i/2, not uniform, and the simulated tail lies above the floor
-(the side-by-side run of :mod:`.side_by_side` reports the two beside each other; measured
-numbers in ``benchmarks/README.md``).
+(:mod:`csc_analysis.experiments.side_by_side` reports the two beside each other; measured:
+the tail 4-35 % above the floor at Table II and at r = 4, ``benchmarks/README.md``).
 """
 
 from __future__ import annotations
@@ -70,14 +70,18 @@ from ..model.queues import _packet_loss_derived
 from ..model.sensing import check_gain
 from ..validation import check_positive, check_positive_int, check_probability
 
+#: what ``kind = "exact"`` of a floor refers to (assumptions 1-3 of the module)
+EXACT_FOR = ("the loop with white quantization noise, uniform on the cell and independent of "
+             "the state (the simulator's dither option), no saturation, i.i.d. delays; an "
+             "approximation for the paper's deterministic quantizer")
 #: below this, 1 - r(T_K) is treated as 0: the Stein equation has no PSD solution worth trusting
 STABILITY_MARGIN = 1e-12
 
 
 @dataclass(frozen=True, eq=False)
 class QuantizationFloor:
-    """The stationary moments of :mod:`.floor` for a batch of designs (``kind = "exact"``:
-    exact for the loop with white quantization noise, assumptions 1-3 of the module).
+    """The stationary moments of :mod:`.floor` for a batch of designs (``kind = "exact"``
+    for the loop ``exact_for`` names: white quantization noise, assumptions 1-3 of the module).
 
     Arrays carry the batch shape ``...`` of the gains:
 
@@ -108,6 +112,7 @@ class QuantizationFloor:
     forcing: np.ndarray
     delivery: np.ndarray
     kind: str = "exact"
+    exact_for: str = EXACT_FOR
 
 
 def quantization_noise_covariance(box_lower, box_upper, bits) -> np.ndarray:
