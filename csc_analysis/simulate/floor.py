@@ -54,7 +54,10 @@ quantizes deterministically: e_t is a function of X_t. The floor is then the usu
 high-resolution approximation, good when the stationary state spreads over many cells and
 biased when it sits within a few: at Table II (r = 6, a symmetric box, so X = 0 is a cell
 boundary and the nearest reconstructions are +-h/2) a converged loop lives in the cells next
-to 0, where |e_i| is close to h_i/2, not uniform, and the simulated tail lies above the floor
+to 0 (the position's spread is under a tenth of a cell for the loss-aware LQ gain), where
+|e_i| is close to h_i/2 rather than uniform (E[e_i^2] = 2.4, 1.1, 1.7 x h_i^2/12) and e is
+correlated with X (0.69 for the position), so both W and the cross terms the floor sets to
+zero are off, and the simulated tail lies above the floor
 (:mod:`csc_analysis.experiments.side_by_side` reports the two beside each other; measured:
 the tail 4-35 % above the floor at Table II and at r = 4, ``benchmarks/README.md``).
 """
