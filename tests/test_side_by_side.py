@@ -100,8 +100,11 @@ def test_measures_on_known_curves():
     assert first_within(curve, 1.0, 0.1) == int(np.ceil(np.log(1e-7) / np.log(0.9)))
     assert first_within(curve, 1e-3, 0.1) is None
     assert first_within(curve, np.inf, 0.1) is None
-    # above 100 x the level the floor's +1 bends log(curve) by under 1 %: rate within 1e-4
-    assert fitted_rate(curve, 1.0) == pytest.approx(0.9, abs=1e-4)
+    # the excess over the level is exactly geometric: the fit returns its ratio
+    assert fitted_rate(curve, 1.0) == pytest.approx(0.9, rel=1e-12)
+    # an initial rise (the AGV's first steps) is left out: the window starts at the peak
+    rise = np.where(t < 5, 1e6 * 1.2**t, 1e6 * 1.2**5 * 0.8 ** (t - 5)) + 2.0
+    assert fitted_rate(rise, 2.0) == pytest.approx(0.8, rel=1e-12)
     assert fitted_rate(2.0 * 1.01**t, np.inf) == pytest.approx(1.01, rel=1e-12)
     assert np.isnan(fitted_rate(np.ones(5), 1.0))
 
@@ -118,6 +121,7 @@ def test_figure_and_caption(result, tmp_path):
         assert f"{name}:" in cap
     assert "small: does not converge" in cap
     assert f"{OPT.trials} trials x {OPT.steps} steps" in cap
+    assert "table2 (rho = 0.999, D_c,max = 0.1 s, r = 6)" in cap
     assert "fitted rate" in cap and "floor" in cap
 
 

@@ -14,9 +14,9 @@ draws (common random numbers), and puts beside each:
   distance is within ``tolerance`` (10 %) of the tail level, and ``model_settle_step``, the
   first step at which the model's expected state distance is within ``tolerance`` of the
   floor; ``fitted_rate``, the per-step rate of a least-squares fit of log(mean state
-  distance) over the transient (the steps where the mean is above 100 x its tail level, so
-  that the floor adds under 1 %; every step for a loop that does not converge), against the
-  exact mean-square rate r(T_K) of the loop.
+  distance - tail level) over the transient (:func:`fitted_rate`; log(mean) over every step
+  for a loop that does not converge), against the exact mean-square rate r(T_K) of the
+  loop, and the same fit on the model's curve (``model_fitted_rate``, excess over the floor).
 
 The figure is :func:`csc_analysis.report.convergence.side_by_side_figure`.
 """
@@ -47,8 +47,8 @@ FULL = SimulationOptions(trials=500, steps=1000)
 FAST = SimulationOptions(trials=60, steps=400)
 #: |given loss - loss at (W_u, W_d)| above which a design is refused
 LOSS_ATOL = 1e-6
-#: the transient of the rate fit: mean state distance above this multiple of its tail level
-FIT_ABOVE = 100.0
+#: the window of the rate fit: the excess over the level above this multiple of the level
+FIT_ABOVE = 1.0
 
 
 def default_options(fast: bool | None = None) -> SimulationOptions:
@@ -150,13 +150,15 @@ class DesignRun:
 
 @dataclass(frozen=True, eq=False)
 class SideBySide:
-    """Every design's :class:`DesignRun`, with the protocol (``kind = "estimate"``)."""
+    """Every design's :class:`DesignRun`, with the protocol (``kind = "estimate"``);
+    ``point`` names the scenario's rho, D_c,max and r."""
 
     runs: list[DesignRun]
     options: SimulationOptions
     tail_start: int
     tolerance: float
     scenario_name: str
+    point: str = ""
     kind: str = "estimate"
 
     def __getitem__(self, name: str) -> DesignRun:
@@ -188,18 +190,26 @@ def first_within(curve, level: float, tolerance: float) -> int | None:
 
 
 def fitted_rate(mean_curve, level: float, above: float = FIT_ABOVE) -> float:
-    """``exp(slope)`` of a least-squares line through log(mean_t) over the steps where
-    ``mean_t > above * level`` (every step where the level is not finite); NaN with fewer
-    than three such steps."""
+    """The per-step rate of the transient: ``exp(slope)`` of a least-squares line through
+    ``log(mean_t - level)`` from the curve's peak to the last step before the excess
+    ``mean_t - level`` first drops to ``above * level`` or below (where the Monte-Carlo
+    noise of the level is still negligible). Where the level is not a positive finite number
+    (a loop without a floor), through ``log(mean_t)`` over every step. NaN with fewer than
+    three steps in the window."""
     m = np.asarray(mean_curve, dtype=float)
     t = np.arange(m.shape[0])
-    ok = np.isfinite(m) & (m > 0)
     if np.isfinite(level) and level > 0:
-        ok &= m > above * level
-    if ok.sum() < 3:
+        start = int(np.nanargmax(np.where(np.isfinite(m), m, -np.inf)))
+        excess = m - level
+        below = np.flatnonzero((t >= start) & ~(excess > above * level))
+        stop = int(below[0]) if below.size else m.shape[0]
+        window, y = t[start:stop], excess[start:stop]
+    else:
+        ok = np.isfinite(m) & (m > 0)
+        window, y = t[ok], m[ok]
+    if window.size < 3:
         return float("nan")
-    slope = np.polyfit(t[ok], np.log(m[ok]), 1)[0]
-    return float(np.exp(slope))
+    return float(np.exp(np.polyfit(window, np.log(y), 1)[0]))
 
 
 def simulate_side_by_side(scenario, designs: Sequence, options: SimulationOptions | None = None,
@@ -286,5 +296,7 @@ def simulate_side_by_side(scenario, designs: Sequence, options: SimulationOption
                          if np.isfinite(floor) else None),
             model_settle_step=first_within(model.state_distance, floor, tolerance),
             saturation_share=run.saturation_share))
+    point = (f"rho = {scenario.control.rho:g}, D_c,max = {scenario.network.d_max_s:g} s, "
+             f"r = {scenario.sensing.bits}")
     return SideBySide(runs=runs, options=opt, tail_start=tail_start, tolerance=tolerance,
-                      scenario_name=scenario.name)
+                      scenario_name=scenario.name, point=point)

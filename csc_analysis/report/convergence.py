@@ -52,7 +52,8 @@ def _design_sentence(r, tolerance: float) -> str:
 def side_by_side_caption(result) -> str:
     """The figure's caption: the protocol, then one sentence per design (how fast, where)."""
     opt = result.options
-    head = (f"{len(result.runs)} designs at {result.scenario_name}, {opt.trials} trials x "
+    at = f"{result.scenario_name} ({result.point})" if result.point else result.scenario_name
+    head = (f"{len(result.runs)} designs at {at}, {opt.trials} trials x "
             f"{opt.steps} steps each under the same random draws"
             f"{' with subtractive dither' if opt.dither else ''}: Monte-Carlo mean with its "
             f"{opt.confidence:.0%} band (solid), the floor E[X'QX] of the white-noise model "
