@@ -4,10 +4,11 @@
 in two panels, (a) the state distance X_t'QX_t and (b) the accumulated cost, Monte-Carlo
 mean with its confidence band (solid, shaded), the floor of
 :mod:`csc_analysis.simulate.floor` (dashed, same colour) and the white-noise model's expected
-state distance (dotted). Colours: the Okabe-Ito palette of :mod:`.maps`, one per design, told
-apart by line style too in the legend text. :func:`side_by_side_caption` says, per design,
-how fast it converges (steps to within the tolerance of its level, fitted against exact
-mean-square rate) and where it ends up (tail level against the floor).
+state distance (dotted), on the simulated range two decades either side. Colours: the
+Okabe-Ito palette of :mod:`.maps`, one per design, named in the legend.
+:func:`side_by_side_caption` says, per design, how fast it converges (steps to within the
+tolerance of its level, fitted against exact mean-square rate) and where it ends up (tail
+level against the floor).
 """
 
 from __future__ import annotations
@@ -74,6 +75,7 @@ def side_by_side_figure(result, path: str | Path | None = None):
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), constrained_layout=True)
+    ranges: list[list[float]] = [[], []]
     for k, r in enumerate(result.runs):
         colour = OKABE_ITO[k % len(OKABE_ITO)]
         sd, ac = r.state_distance, r.accumulated_cost
@@ -96,6 +98,15 @@ def side_by_side_figure(result, path: str | Path | None = None):
         axes[1].plot(t, _positive(ac.mean), color=colour, label=r.spec.name)
         axes[1].fill_between(t, _positive(ac.ci_low), _positive(ac.ci_high), color=colour,
                              alpha=0.25, linewidth=0)
+        for j, y in enumerate((np.append(sd.mean, r.floor), ac.mean)):
+            y = _positive(y)
+            if np.isfinite(y).any():
+                ranges[j] += [float(np.nanmin(y)), float(np.nanmax(y))]
+    # a divergent loop's model curve leaves the simulated range by tens of decades: show the
+    # simulated range (and the floors), two decades either side
+    for ax, rng in zip(axes, ranges, strict=True):
+        if rng:
+            ax.set_ylim(min(rng) / 100.0, max(rng) * 100.0)
     axes[0].set_title("(a) state distance: mean (solid), floor (dashed), model (dotted)")
     axes[0].set_ylabel("X_t' Q X_t  [state units^2]")
     axes[1].set_title("(b) accumulated cost: mean (solid), model (dotted), slope at the floor "
