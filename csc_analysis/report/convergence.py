@@ -107,9 +107,10 @@ def side_by_side_figure(result, path: str | Path | None = None):
     for ax, rng in zip(axes, ranges, strict=True):
         if rng:
             ax.set_ylim(min(rng) / 100.0, max(rng) * 100.0)
-    axes[0].set_title("(a) state distance: mean (solid), floor (dashed), model (dotted)")
+    axes[0].set_title("(a) state distance: mean (solid), floor (dashed), model (dotted)",
+                      fontsize=10)
     axes[0].set_ylabel("X_t' Q X_t  [state units^2]")
-    axes[1].set_title("(b) accumulated cost: mean (solid), model (dotted), slope at the floor "
+    axes[1].set_title("(b) accumulated cost: mean (solid), model (dotted), floor slope "
                       "(dashed)", fontsize=10)
     axes[1].set_ylabel("sum_s X_s'QX_s + U_s'RU_s  [1]")
     for ax in axes:
