@@ -74,7 +74,8 @@ def side_by_side_figure(result, path: str | Path | None = None):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), constrained_layout=True)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
+    fig.subplots_adjust(left=0.07, right=0.99, bottom=0.11, top=0.93, wspace=0.2)  # fixed: fast
     ranges: list[list[float]] = [[], []]
     for k, r in enumerate(result.runs):
         colour = OKABE_ITO[k % len(OKABE_ITO)]
