@@ -14,7 +14,7 @@ import json
 import numpy as np
 import pytest
 
-from csc_analysis.bounds.global_opt import INFEASIBLE, OPTIMAL, STATUSES, certify_p1
+from csc_analysis.bounds.global_opt import INFEASIBLE, OPTIMAL, certify_p1
 from csc_analysis.bounds.loss_reduction import transfer_gain
 from csc_analysis.bounds.mean_square import mean_square_rate
 from csc_analysis.cli import main
@@ -100,7 +100,7 @@ def test_constraints_of_each_condition_and_bad_values():
     assert constraints_for("theorem4") == CONSTRAINTS
     assert "convergence" not in constraints_for("mean_square")
     assert constraints_for("both") == ALL_CONSTRAINTS
-    with pytest.raises(ScenarioError, match="control.stability must be one of"):
+    with pytest.raises(ScenarioError, match=r"control\.stability must be one of"):
         preset("table2").with_overrides({"control.stability": "lyapunov"})
     with pytest.raises(InvalidArgumentError, match="stability must be one of"):
         constraints_for("nope")
@@ -200,17 +200,20 @@ def table2_variants():
     for stability in ("theorem4", "mean_square", "both"):
         prob, sc = _problem(stability=stability)
         de = solve_p1(prob, seed=0, settings=sc.de)
-        limit = 4.0 if stability == "both" else 30.0
         out[stability] = (prob, de, certify_p1(prob, warm_start=de, gap=1e-4,
-                                               time_limit_s=limit, cross_check=False))
+                                               time_limit_s=60.0, cross_check=False))
     return out
 
 
 @pytest.mark.timeout(120)
-def test_table2_mean_square_certified_against_a_one_entry_brute_force(table2_variants):
-    prob, de, res = table2_variants["mean_square"]
+@pytest.mark.parametrize("stability", ["mean_square", "both"])
+def test_table2_variant_certified_against_a_one_entry_brute_force(table2_variants, stability):
+    """Two entries of K fixed at the certified gain, a grid over the third (the box and a
+    close-up): no design of the grid that meets every constraint (the exact rate included)
+    beats the dual bound, and none beats the verified design by more than the gap."""
+    prob, de, res = table2_variants[stability]
     assert res.status == OPTIMAL and res.gap <= 1e-4 and res.verified
-    assert res.mean_square_rate <= 0.999
+    assert res.mean_square_rate <= 0.999 and res.upper <= de.cost * (1 + 1e-9)
     assert lyapunov_certificate(prob.a_tilde, prob.b_tilde, res.gain, res.packet_loss,
                                 0.999).certified
     for j in range(3):
@@ -229,8 +232,9 @@ def test_table2_mean_square_certified_against_a_one_entry_brute_force(table2_var
 def test_both_is_never_below_p1_and_the_relaxation_never_above_mean_square(table2_variants):
     _, _, p1 = table2_variants["theorem4"]
     _, _, ms = table2_variants["mean_square"]
-    prob, de, both = table2_variants["both"]
-    assert p1.status == OPTIMAL and both.status in STATUSES
+    _, _, both = table2_variants["both"]
+    assert p1.status == OPTIMAL and both.status == OPTIMAL
+    assert both.checks["scip_mean_square_block"]["lower"] > p1.upper  # the block was needed
     # P1's feasible set contains both's: both's optimum, and its verified design, are >= P1's
     assert both.upper >= p1.lower and both.lower >= p1.lower * (1 - 1e-6)
     assert both.lower <= both.upper and both.verified and both.mean_square_rate <= 0.999
@@ -240,6 +244,41 @@ def test_both_is_never_below_p1_and_the_relaxation_never_above_mean_square(table
     # than P1's and mean_square's optima) is below mean_square's verified design
     assert ms.checks["scip_relaxation"]["lower"] <= ms.upper
     assert ms.upper < p1.lower  # the exact condition is cheaper than Theorem 4's at Table II
+
+
+TWO_STATE = {"plant.a": [[0.0, 1.0], [0.0, -0.5]], "plant.b": [[0.0], [1.0]],
+             "weights.q": [[1.0, 0.0], [0.0, 1.0]], "weights.r": [[0.1]],
+             "weights.p": [[1.0, 0.0], [0.0, 1.0]], "control.horizon": 3,
+             "control.initial_state": [-20.0, 1.0], "sensing.box_lower": [-50.0, -50.0],
+             "sensing.box_upper": [50.0, 50.0]}
+
+
+@pytest.mark.timeout(90)
+def test_two_state_plant_with_a_binding_exact_rate_against_a_brute_force_grid():
+    """rho = 0.8: the unconstrained optimum's rate (0.90) exceeds rho, so the Lyapunov block
+    decides. A grid over the whole gain box, then a close-up of step 2e-4 around the
+    certified gain (J changes by < 1e-5 relative within a step there): the dual bound is
+    below the close-up's best feasible point and within 2e-4 of it; the verified design is
+    no worse than that point by more than the gap."""
+    sc = preset("table2").with_overrides({**TWO_STATE, "control.rho": 0.8,
+                                          "control.stability": "mean_square"})
+    prob = P1Problem.from_scenario(sc)
+    res = certify_p1(prob, gap=1e-4, time_limit_s=40, cross_check=False)
+    assert res.status == OPTIMAL, res.reason
+    assert res.checks["scip_relaxation"]["lower"] < res.lower  # the block raised the bound
+
+    def best_on(g1, g2):
+        k1, k2 = np.meshgrid(g1, g2)
+        k = np.stack([k1.ravel(), k2.ravel()], axis=-1).reshape(1, -1, 1, 2)
+        p = k.shape[1]
+        ev = evaluate_designs(prob, k, np.full((1, p), res.w_u), np.full((1, p), res.w_d))
+        return float(ev.cost[0][ev.feasible[0]].min())
+
+    coarse = best_on(np.linspace(-10, 10, 401), np.linspace(-10, 10, 401))
+    c, h = res.gain[0], 0.02
+    fine = best_on(np.linspace(c[0] - h, c[0] + h, 201), np.linspace(c[1] - h, c[1] + h, 201))
+    assert res.lower <= min(coarse, fine) and res.lower >= fine * (1 - 2e-4)
+    assert res.upper <= fine * (1 + 1e-4) and res.mean_square_rate <= 0.8
 
 
 @pytest.mark.timeout(120)

@@ -245,53 +245,59 @@ def add_mean_square_block(mdl, kv, prob: P1Problem, eps: float, k_lo, k_hi) -> N
     meets the block has ``r(T_K) < rho' = rho (1 + MS_RATE_SLACK)`` (or ``rho'`` as an
     eigenvalue of T_K with a PSD eigenvector, a set of measure zero).
 
-    The block, with ``A_c = A~ + B~K`` and ``T_K(S) = eps A~SA~' + (1-eps) A_c S A_c'``::
+    The block is on the adjoint ``T_K^*(P) = eps A~'PA~ + (1-eps) A_c'PA_c`` (A_c = A~ +
+    B~K; ``r(T_K^*) = r(T_K)``)::
 
-        rho' S - T_K(S) = t I,   S = R R',   Tr S = 1,   t >= 0,   W = A_c R,
+        rho' P - T_K^*(P) = t I,   P = R R',   Tr P = 1,   t >= 0,
 
-    R lower triangular (diagonal >= 0), so S >= 0 and every variable is bounded (|S_ij|,
-    |R_ij| <= 1, 0 <= t <= rho'/n, W by interval arithmetic over the gain box). Why it is
-    exact: if ``r(T_K) <= rho < rho'``, ``S = (rho' I - T_K)^{-1}(I)`` is positive definite
-    (Neumann series of a positive operator) and, normalised to trace 1, meets the block with
-    ``t = 1/Tr S > 0``. Conversely ``t > 0`` gives ``rho' S = tI + T_K(S) > 0``, so ``S > 0``
-    and ``T_K(S) < rho' S``, hence ``r(T_K) < rho'``. All constraints are quadratic in
-    (R, W, K) (``A_c S A_c' = W W'``). SCIP's feasibility tolerance only enlarges the set, so
-    its dual bound stays a lower bound.
+    R lower triangular with diagonal >= 0, so P >= 0, and every variable is bounded
+    (|P_ij|, |R_ij| <= 1, 0 <= t <= rho'/n). Why it is exact: if ``r(T_K) <= rho < rho'``,
+    ``P = (rho' I - T_K^*)^{-1}(I)`` is positive definite (Neumann series of a positive
+    operator) and, normalised to trace 1, meets the block with ``t = 1/Tr P > 0``.
+    Conversely ``t > 0`` gives ``rho' P = tI + T_K^*(P) > 0``, so ``P > 0`` and
+    ``T_K^*(P) < rho' P``, hence ``r(T_K) < rho'``. With ``A_c'PA_c = A~'PA~ + K'B~'PA~ +
+    A~'PB~K + K'B~'PB~K`` the constraints are bilinear in (K, P) and trilinear in
+    (K, K, P): P enters directly (the primal form on T_K needs W = A_c R as further
+    variables, and SCIP closed its gap at Table II about ten times more slowly:
+    benchmarks/README.md). SCIP's feasibility tolerance only enlarges the set, so its dual
+    bound stays a lower bound.
     """
     from pyscipopt import quicksum
 
+    del k_lo, k_hi  # the block needs no bounds beyond the gain variables' own
     a_t, b_t = prob.a_tilde, prob.b_tilde
     n, m = a_t.shape[0], b_t.shape[1]
     rho_p = float(prob.rho[0]) * (1.0 + MS_RATE_SLACK)
+    keep = 1.0 - float(eps)
     r = [[mdl.addVar(f"R_{i}_{j}", lb=0.0 if i == j else -1.0, ub=1.0) if j <= i else 0.0
           for j in range(n)] for i in range(n)]
     t = mdl.addVar("ms_t", lb=0.0, ub=rho_p / n)
-
-    def s_entry(i, j):  # (R R')_ij
-        return quicksum(r[i][k] * r[j][k] for k in range(min(i, j) + 1))
-
-    mdl.addCons(quicksum(s_entry(i, i) for i in range(n)) == 1.0)
-    # W = A_c R = A~R + B~(K R); interval bounds with |R_kj| <= 1
-    kr_bound = np.maximum(np.abs(k_lo), np.abs(k_hi)).sum(axis=1)  # |(K R)_ij| <= sum_k |K_ik|
-    w = []
-    for i in range(n):
-        row = []
-        for j in range(n):
-            expr = (quicksum(float(a_t[i, k]) * r[k][j] for k in range(j, n) if a_t[i, k] != 0.0)
-                    + quicksum(float(b_t[i, l]) * kv[l][k] * r[k][j] for l in range(m)
-                               for k in range(j, n) if b_t[i, l] != 0.0))
-            bound = (np.abs(a_t[i]).sum() + np.abs(b_t[i]) @ kr_bound) * (1 + 1e-9) + 1e-12
-            wij = mdl.addVar(f"W_{i}_{j}", lb=-bound, ub=bound)
-            mdl.addCons(wij == expr)
-            row.append(wij)
-        w.append(row)
+    p = [[None] * n for _ in range(n)]
     for i in range(n):
         for j in range(i, n):
-            a_s_a = quicksum(float(a_t[i, k] * a_t[j, l]) * s_entry(k, l) for k in range(n)
-                             for l in range(n) if a_t[i, k] != 0.0 and a_t[j, l] != 0.0)
-            w_w = quicksum(w[i][k] * w[j][k] for k in range(n))
+            v = mdl.addVar(f"P_{i}_{j}", lb=0.0 if i == j else -1.0, ub=1.0)
+            mdl.addCons(v == quicksum(r[i][k] * r[j][k] for k in range(min(i, j) + 1)))
+            p[i][j] = p[j][i] = v
+    mdl.addCons(quicksum(p[i][i] for i in range(n)) == 1.0)
+
+    def bp(l, j):  # (B~'P)_lj
+        return quicksum(float(b_t[i, l]) * p[i][j] for i in range(n) if b_t[i, l] != 0.0)
+
+    def bpa(l, j):  # (B~'PA~)_lj
+        return quicksum(bp(l, k) * float(a_t[k, j]) for k in range(n) if a_t[k, j] != 0.0)
+
+    def bpb(l, q):  # (B~'PB~)_lq
+        return quicksum(float(b_t[k, q]) * bp(l, k) for k in range(n) if b_t[k, q] != 0.0)
+
+    for i in range(n):
+        for j in range(i, n):
+            apa = quicksum(float(a_t[k, i] * a_t[h, j]) * p[k][h] for k in range(n)
+                           for h in range(n) if a_t[k, i] != 0.0 and a_t[h, j] != 0.0)
+            cross = quicksum(kv[l][i] * bpa(l, j) + kv[l][j] * bpa(l, i) for l in range(m))
+            quad = quicksum(kv[l][i] * kv[q][j] * bpb(l, q) for l in range(m)
+                            for q in range(m))
             rhs = t if i == j else 0.0
-            mdl.addCons(rho_p * s_entry(i, j) - eps * a_s_a - (1.0 - eps) * w_w == rhs)
+            mdl.addCons(rho_p * p[i][j] - apa - keep * (cross + quad) == rhs)
 
 
 @dataclass

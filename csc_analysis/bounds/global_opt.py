@@ -155,14 +155,16 @@ def _anchors(prob: P1Problem, eps: float, warm, w_u: float, w_d: float) -> list[
                                              options={"xatol": 1e-10 * s_max})
         out.append(res.x * direction)
     if uses_mean_square(prob.stability):
-        out.extend(_mean_square_anchors(prob, eps))
+        out.extend(_mean_square_anchors(prob, eps, w_u, w_d))
     return out
 
 
-def _mean_square_anchors(prob: P1Problem, eps: float) -> list[np.ndarray]:
+def _mean_square_anchors(prob: P1Problem, eps: float, w_u: float, w_d: float
+                         ) -> list[np.ndarray]:
     """Gains of small exact mean-square rate at loss ``eps``: the loss-aware LQ gain
-    (modified Riccati, :mod:`.loss_aware`) and the rate-minimising gain of the LMI
-    bisection (:func:`~.lmi.best_rate`); None-safe (a failed solve gives no anchor)."""
+    (modified Riccati, :mod:`.loss_aware`) and, only where that one does not pass
+    :func:`_verified`, the rate-minimising gain of the LMI bisection (:func:`~.lmi.best_rate`)
+    and its projection on the gain box; a failed solve gives no anchor."""
     from .lmi import best_rate
     from .loss_aware import loss_aware_gain
 
@@ -172,6 +174,8 @@ def _mean_square_anchors(prob: P1Problem, eps: float) -> list[np.ndarray]:
                                               eps).gain, float))
     except (ValueError, np.linalg.LinAlgError):
         pass
+    if out and _verified(prob, out[0], w_u, w_d)[1]:
+        return out
     try:
         br = best_rate(prob.a_tilde, prob.b_tilde, eps, tol=1e-4)
         if br.gain is not None:  # and its projection on the gain box
@@ -203,7 +207,9 @@ def verify_design(prob: P1Problem, gain, w_u: float, w_d: float, anchors=(),
 
     Returns ``(gain, cost, packet_loss, how)`` of a design whose every residual is <= 0,
     whose gain is in the box and (stability ``mean_square``, ``both``) whose mean-square
-    rate below rho is certified by a Lyapunov matrix (:func:`_verified`), or None. ``how``
+    rate below rho is certified by a Lyapunov matrix (:func:`_verified`), or None. Where no
+    anchor passes, a point pulled inside from ``gain`` itself (:func:`_pull_inside`) serves
+    as one (tried first: it is the nearest). ``how``
     is ``"as given"`` or ``"repaired (...)"``.
     """
     k = np.clip(np.asarray(gain, float).reshape(prob.n_inputs, prob.n_states),
@@ -211,7 +217,8 @@ def verify_design(prob: P1Problem, gain, w_u: float, w_d: float, anchors=(),
     ev, ok = _verified(prob, k, w_u, w_d)
     if ok:
         return k, float(ev.cost[0, 0]), float(ev.packet_loss[0, 0]), "as given"
-    for a in anchors:
+    pulled = _pull_inside(prob, k, w_u, w_d)
+    for a in [*([] if pulled is None else [pulled]), *anchors]:
         a = np.asarray(a, float).reshape(k.shape)
         if not _verified(prob, a, w_u, w_d)[1]:
             continue
@@ -228,6 +235,36 @@ def verify_design(prob: P1Problem, gain, w_u: float, w_d: float, anchors=(),
             return kk, float(e.cost[0, 0]), float(e.packet_loss[0, 0]), \
                 f"repaired (segment fraction {lo:.12g} towards the solver's point)"
     return None
+
+
+def _pull_inside(prob: P1Problem, gain, w_u: float, w_d: float, max_evaluations: int = 400):
+    """A gain near ``gain`` that passes :func:`_verified`, or None: Nelder-Mead on the
+    largest scaled residual (each residual over its scale, as in the violation) from
+    ``gain``, stopped at the first point that passes. For a solver's point a feasibility
+    tolerance (~1e-9) outside a constraint, where no anchor meets every constraint of the
+    problem (P1c and the exact rate of ``both`` at once)."""
+    import scipy.optimize
+
+    k0 = np.asarray(gain, float).reshape(prob.n_inputs, prob.n_states)
+    found: list[np.ndarray] = []
+
+    def worst(v):
+        if found:
+            return -1.0
+        kk = v.reshape(k0.shape)
+        ev, ok = _verified(prob, kk, w_u, w_d)
+        if ok:
+            found.append(kk.copy())
+            return -1.0
+        scaled = ev.scaled_residuals()
+        return float(max(np.nan_to_num(r[0, 0], nan=1e300) for r in scaled.values()))
+
+    step = 1e-6 * max(1.0, float(np.abs(k0).max()))
+    simplex = np.vstack([k0.ravel(), k0.ravel() + step * np.eye(k0.size)])
+    scipy.optimize.minimize(worst, k0.ravel(), method="Nelder-Mead",
+                            options={"initial_simplex": simplex, "maxfev": max_evaluations,
+                                     "xatol": 1e-15, "fatol": 0.0})
+    return found[0] if found else None
 
 
 def _check_args(gap, time_limit_s):
