@@ -38,6 +38,7 @@ import numpy as np
 
 from ..errors import InvalidArgumentError
 from ..model.design import P1Problem
+from ..model.stability import uses_theorem4
 from ..validation import check_in_range, check_positive_int
 from ._solver import DEFAULT_SOLVER
 from .bandwidth import least_loss_split
@@ -110,6 +111,15 @@ def _split_dimension(k_lo, k_hi, xl, xh) -> int:
     return int(np.argmax(np.ravel((k_hi - k_lo) * mag[None, :])))
 
 
+def _check_has_p1c(problem: P1Problem) -> None:
+    """The relaxation keeps P1c and the Theorem 4 ball on K: it bounds the problems that
+    have P1c (stability ``theorem4``, ``both``), not ``mean_square``."""
+    if not uses_theorem4(problem.stability):
+        raise InvalidArgumentError(f"the McCormick gain relaxation keeps P1c: it bounds the "
+                                   f"stability conditions 'theorem4' and 'both', not "
+                                   f"{problem.stability!r}")
+
+
 def _check_args(target_gap, max_nodes):
     target_gap = float(check_in_range("target_gap", target_gap, 0.0, 1.0, low_open=True,
                                       high_open=True))
@@ -144,6 +154,7 @@ def gain_relaxation_bound(problem: P1Problem, *, upper: float | None = None,
     target_gap, max_nodes = _check_args(target_gap, max_nodes)
     if not isinstance(problem, P1Problem):
         raise InvalidArgumentError(f"problem must be a P1Problem, got {type(problem).__name__}")
+    _check_has_p1c(problem)
     t0 = time.perf_counter()
     prob = problem.instance(instance) if problem.n_instances > 1 else problem
     ub = float(upper) if upper is not None and np.isfinite(upper) and upper > 0 else np.inf
@@ -277,6 +288,7 @@ def gain_relaxation_batch(problem: P1Problem, upper=None, *, target_gap: float =
     undefined) gets status ``unknown`` with the message as ``reason``.
     """
     target_gap, max_nodes = _check_args(target_gap, max_nodes)
+    _check_has_p1c(problem)
     i_n = problem.n_instances
     ups = np.full(i_n, np.nan) if upper is None else np.asarray(upper, float).reshape(-1)
     if ups.size != i_n:

@@ -66,6 +66,7 @@ from ..errors import InvalidArgumentError
 from ..model.convergence import gain_independent_rate_floor
 from ..model.design import P1Problem
 from ..model.sensing import _quantization_error_power
+from ..model.stability import uses_theorem4
 from ..variants import closed_form
 from ._solver import DEFAULT_SOLVER, SolverOptions, solve
 from .bandwidth import SplitResult, optimal_split
@@ -103,7 +104,7 @@ def _sqrt_psd(a):
 
 
 def p1_lower_bound(problem: P1Problem, *, instance: int = 0, split: SplitResult | None = None,
-                   keep_convergence: bool = True,
+                   keep_convergence: bool | None = None,
                    options: SolverOptions = DEFAULT_SOLVER,
                    program: RelaxationProgram | None = None) -> LowerBound:
     """A convex relaxation of P1 whose value is at most J* (module docstring).
@@ -113,12 +114,15 @@ def p1_lower_bound(problem: P1Problem, *, instance: int = 0, split: SplitResult 
     problem : the :class:`~csc_analysis.model.design.P1Problem` (one instance is used).
     instance : which instance of a batched problem.
     split : a precomputed :func:`~csc_analysis.bounds.bandwidth.optimal_split` for it.
-    keep_convergence : keep the convex part of ``P1c`` (True) or drop it.
+    keep_convergence : keep the convex part of ``P1c`` (True) or drop it; default: keep it
+        where the problem's stability condition has ``P1c`` (``theorem4``, ``both``), drop
+        it for ``mean_square`` (where P1c is no constraint: keeping it would not bound).
     options : solver attempts.
     program : a compiled :class:`RelaxationProgram` for this plant (default: the cached
         one of :func:`relaxation_program`; the relaxation is never rebuilt per instance).
     """
     prob = problem.instance(instance) if problem.n_instances > 1 else problem
+    keep_convergence = _keep_convergence(prob, keep_convergence)
     split = split or optimal_split(prob)
     nan = float("nan")
     kept = KEPT_CONSTRAINTS if keep_convergence else (KEPT_CONSTRAINTS[0], KEPT_CONSTRAINTS[2])
@@ -156,6 +160,17 @@ def p1_lower_bound(problem: P1Problem, *, instance: int = 0, split: SplitResult 
                       scale * program.solution["x"], floor, split, reason)
 
 
+def _keep_convergence(prob: P1Problem, keep: bool | None) -> bool:
+    """Whether the relaxation may keep P1c: only where the stability condition has it."""
+    has_p1c = uses_theorem4(prob.stability)
+    if keep is None:
+        return has_p1c
+    if keep and not has_p1c:
+        raise InvalidArgumentError(f"keep_convergence=True bounds only problems with P1c; "
+                                   f"this one has stability {prob.stability!r}")
+    return bool(keep)
+
+
 def p1_lower_bound_values(problem: P1Problem, splits, *,
                           options: SolverOptions = DEFAULT_SOLVER) -> np.ndarray:
     """``p1_lower_bound(problem.instance(i), split=splits[i]).value`` for every instance
@@ -191,7 +206,8 @@ def p1_lower_bound_values(problem: P1Problem, splits, *,
     rho = np.asarray(problem.rho, float)
     program = None
     for i in np.flatnonzero(ok & (scale > 0)):
-        program = program or relaxation_program(problem.instance(int(i)))
+        program = program or relaxation_program(problem.instance(int(i)),
+                                                _keep_convergence(problem, None))
         status, value, _ = program.solve(x0[i] / scale[i], float(rho[i]), float(eps_min[i]),
                                          float(e0[i]) / scale[i] ** 2, options)
         if status == "infeasible":

@@ -93,6 +93,14 @@ def certification(ctx: ReportContext) -> Section:
                                      certified=ctx.certified, main=ctx.main)
 
 
+def stability(ctx: ReportContext) -> Section:
+    """The three design problems certified, floored and simulated (:mod:`.stability`)."""
+    from .stability import stability_section
+
+    with phase("designs that converge (SCIP, Monte Carlo)", ctx.progress):
+        return stability_section(ctx.scenario, ctx.out, ctx.fast, ctx.progress)
+
+
 def fleet(ctx: ReportContext) -> Section:
     """The bandwidth allocation of a fleet of Table II loops (:mod:`.fleet`)."""
     with phase("fleet allocation", ctx.progress):
@@ -100,7 +108,7 @@ def fleet(ctx: ReportContext) -> Section:
 
 
 #: the sections after the bounds section in the default report
-DEFAULT_EXTRA_SECTIONS: tuple[SectionBuilder, ...] = (certification, fleet)
+DEFAULT_EXTRA_SECTIONS: tuple[SectionBuilder, ...] = (certification, stability, fleet)
 #: boxes of K per point for the sweeps' tighter lower bound (sweep.gain_branch_nodes):
 #: full report, --fast
 GAIN_BRANCH_FULL = 256

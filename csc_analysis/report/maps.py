@@ -33,7 +33,7 @@ import numpy as np
 import xarray as xr
 
 from ..errors import InvalidArgumentError
-from ..model.design import CONSTRAINT_LABELS, CONSTRAINTS
+from ..model.design import ALL_CONSTRAINTS, CONSTRAINT_LABELS
 
 KIND_TEXT = {
     "exact": "exact (closed forms of the model evaluated at the design, no approximation)",
@@ -345,8 +345,8 @@ def heatmap(ds: xr.Dataset, spec: MapSpec, out: str | Path | None = None):
         handles.append(Line2D([], [], ls="", label=UNMARKED))
     if binding:
         used = sorted({int(c) for p in pans for c in p.values.compressed()})
-        handles = [Patch(color=OKABE_ITO[c], label=f"{CONSTRAINTS[c]} "
-                         f"({CONSTRAINT_LABELS[CONSTRAINTS[c]]})") for c in used] + handles
+        handles = [Patch(color=OKABE_ITO[c], label=f"{ALL_CONSTRAINTS[c]} "
+                         f"({CONSTRAINT_LABELS[ALL_CONSTRAINTS[c]]})") for c in used] + handles
     if handles:
         fig.legend(handles=handles, loc="outside lower center",
                    ncol=min(len(handles), 3 if spec.marks is not None else 4),
@@ -366,10 +366,10 @@ def heatmap(ds: xr.Dataset, spec: MapSpec, out: str | Path | None = None):
 def _draw_binding(ax, p: Panel) -> None:
     from matplotlib.colors import ListedColormap
 
-    cmap = ListedColormap(OKABE_ITO[:len(CONSTRAINTS)])
+    cmap = ListedColormap(OKABE_ITO[:len(ALL_CONSTRAINTS)])
     cmap.set_bad("white")
     ax.imshow(p.values, origin="lower", aspect="auto", cmap=cmap, vmin=-0.5,
-              vmax=len(CONSTRAINTS) - 0.5, interpolation="nearest")
+              vmax=len(ALL_CONSTRAINTS) - 0.5, interpolation="nearest")
 
 
 def _split_label(d: str) -> tuple[str, str]:
@@ -432,10 +432,10 @@ def reading(ds: xr.Dataset, spec: MapSpec) -> str:
         tail = ""
         if codes.size:
             tail += (f"; at feasible cells the tightest constraint is most often "
-                     f"{CONSTRAINTS[int(np.bincount(codes).argmax())]}")
+                     f"{ALL_CONSTRAINTS[int(np.bincount(codes).argmax())]}")
         if bad.size:
             tail += (f"; at the others the violated one is most often "
-                     f"{CONSTRAINTS[int(np.bincount(bad).argmax())]}")
+                     f"{ALL_CONSTRAINTS[int(np.bincount(bad).argmax())]}")
         return head + (f"; {edge}" if edge else "") + tail + "."
     vals = np.concatenate([p.values.compressed() for p in pans])
     label = VARIABLE_LABELS.get(spec.variable, spec.variable).split(" [")[0]

@@ -9,7 +9,7 @@ import numpy as np
 import xarray as xr
 
 from ..model.convergence import gain_independent_rate_floor
-from ..model.design import CONSTRAINTS
+from ..model.design import ALL_CONSTRAINTS
 from ..scenario import Scenario
 from .html import Figure, Section, table
 from .maps import (
@@ -137,11 +137,11 @@ def maps_section(main: xr.Dataset, extra: list[tuple[str, xr.Dataset]], sc: Scen
     ms = main["ms_rate"].values
     unstable = feas & (ms >= 1)
     codes = main["binding"].values[feas].astype(int)
-    top = np.bincount(codes, minlength=len(CONSTRAINTS)) if codes.size else None
+    top = np.bincount(codes, minlength=len(ALL_CONSTRAINTS)) if codes.size else None
     f3 = (f"{_share(unstable[feas])} feasible designs are NOT mean-square stable (exact rate "
           f">= 1): P1 asks for a one-step decrease at X_0, not for stability."
           + (f" The tightest constraint at feasible points is most often "
-             f"{CONSTRAINTS[int(np.argmax(top))]}." if top is not None else ""))
+             f"{ALL_CONSTRAINTS[int(np.argmax(top))]}." if top is not None else ""))
     edge = [(float(r), float(np.min(d[np.flatnonzero(feas[i].any(axis=-1))])))
             for i, r in enumerate(rhos) if feas[i].any()]
     h1 = (f"DE finds a feasible design of P1 at {_share(feas)} points of the "

@@ -23,7 +23,8 @@ import numpy as np
 import xarray as xr
 
 from ..model.control import lqr_gain
-from ..model.design import CONSTRAINTS, P1Problem, evaluate_designs
+from ..model.design import ALL_CONSTRAINTS, P1Problem, evaluate_designs
+from ..model.stability import uses_theorem4
 from .grid import Grid
 
 #: name -> (units, kind, description)
@@ -39,7 +40,7 @@ VARIABLES: dict[str, tuple[str, str, str]] = {
     "rate_bound": ("1", "bound", "Theorem 4's bound F_rho/|X^|_P^2 at the estimate"),
     "violation": ("1", "exact", "sum of scaled positive residuals of P1 at the design"),
     "feasible": ("1", "exact", "1 where every constraint of P1 holds at the design"),
-    "binding": ("1", "exact", "index into CONSTRAINTS of the tightest (largest scaled) "
+    "binding": ("1", "exact", "index into ALL_CONSTRAINTS of the tightest (largest scaled) "
                 "residual: the violated one where infeasible, the nearest to active where "
                 "feasible"),
     "gain": ("1", "exact", "the design's gain K (row-major)"),
@@ -348,7 +349,10 @@ def _compute_chunk(task: ChunkTask) -> xr.Dataset:
     col = lambda a: np.asarray(a, float)[:, 0]  # noqa: E731
     loss = np.clip(col(ev.packet_loss), 0.0, 1.0)
     sc_res = ev.scaled_residuals()
-    scaled = np.stack([col(sc_res[c]) for c in CONSTRAINTS])
+    # every constraint any stability condition has, in ALL_CONSTRAINTS' order (-inf where
+    # the problem does not have it: never binding)
+    scaled = np.stack([col(sc_res[c]) if c in sc_res else np.full(pts.size, -np.inf)
+                       for c in ALL_CONSTRAINTS])
     data = {
         "cost": col(ev.cost), "w_u": design.w_u, "w_d": design.w_d,
         "split": design.w_u / problem.total_bandwidth_hz, "packet_loss": loss,
@@ -371,7 +375,10 @@ def _compute_chunk(task: ChunkTask) -> xr.Dataset:
         worst, printed = nan, nan
     data.update(theorem4_worst_direction=worst, theorem4_printed=printed)
     if grid.options.bounds and grid.options.gain_branch_nodes:
-        tight, boxes = _gain_bound(problem, grid, data["cost"], data["feasible"] > 0)
+        if uses_theorem4(problem.stability):  # the McCormick relaxation keeps P1c
+            tight, boxes = _gain_bound(problem, grid, data["cost"], data["feasible"] > 0)
+        else:
+            tight, boxes = np.full_like(lb, np.nan), np.zeros_like(lb)
         data.update(lower_bound_free_input=lb, gain_bound_boxes=boxes)
         lb = np.fmax(lb, tight)  # both are lower bounds on J*: so is the larger
     data.update(best_rate_lower=best[:, 0], best_rate_upper=best[:, 1],

@@ -1,0 +1,164 @@
+"""Report section: designs that converge (the three stability conditions of the design problem).
+
+At the headline points of :mod:`.certify` (the base scenario and Theorem 4's binding point
+rho = 0.995, r = 4; ``--fast``: the base point only) each design problem of :mod:`csc_analysis.model.stability` is solved and
+certified (:func:`~csc_analysis.experiments.stability_variants.certify_variants`): a table
+with the certified bracket, the verified design's exact mean-square rate and its
+quantization floor, the certified bracket of what Theorem 4 costs (J*(theorem4) /
+J*(mean_square) - 1), and the verified designs simulated side by side
+(:func:`~csc_analysis.experiments.stability_variants.simulate_variants`) with subtractive
+dither, where the white-noise floor is exact, and with the paper's deterministic quantizer
+(its tail level beside the floor in the table). Results are stored in
+``OUT/stability/*.json`` and reused by a rerun with the same scenario and settings.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from ..experiments.side_by_side import default_options
+from ..experiments.stability_variants import (
+    LABELS,
+    VariantResult,
+    certify_variants,
+    simulate_variants,
+    theorem4_cost,
+)
+from ..jsonutil import to_jsonable
+from ..scenario import Scenario
+from .certify import headline_points
+from .html import Figure, Section, esc, table
+
+#: time limit of each certificate [s]: full report, --fast
+TIME_LIMIT_FULL_S = 30.0
+TIME_LIMIT_FAST_S = 6.0
+
+
+def _num(v, fmt="{:.6g}") -> str:
+    return "-" if v is None or not np.isfinite(v) else fmt.format(v)
+
+
+def _cached_variants(sc: Scenario, store: Path, limit: float) -> dict[str, VariantResult]:
+    key = hashlib.sha256(json.dumps(to_jsonable({"scenario": sc.to_dict(), "limit": limit}),
+                                    sort_keys=True).encode()).hexdigest()[:16]
+    path = store / f"variants-{key}.json"
+    if path.exists():
+        return {k: VariantResult.from_dict(v) for k, v in json.loads(path.read_text()).items()}
+    out = certify_variants(sc, time_limit_s=limit)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(to_jsonable({k: v.to_dict() for k, v in out.items()}),
+                              indent=2))
+    tmp.replace(path)  # atomic: an interrupted run leaves no half-written result
+    return out
+
+
+def stability_section(sc: Scenario, out: Path, fast: bool, progress: bool) -> Section:
+    """The section (module docstring); figures in ``out/figures``, data in
+    ``out/stability``."""
+    from .convergence import side_by_side_caption, side_by_side_figure
+
+    t0 = time.perf_counter()
+    limit = TIME_LIMIT_FAST_S if fast else TIME_LIMIT_FULL_S
+    out = Path(out)
+    store = out / "stability"
+    store.mkdir(parents=True, exist_ok=True)
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    rows, figures, findings, data, heads = [], [], [], {}, []
+    points = headline_points(sc)[:1] if fast else headline_points(sc)  # fast: base point
+    for k, (label, point) in enumerate(points):
+        if progress:
+            print(f"stability variants: {label}", file=sys.stderr, flush=True)
+        try:
+            variants = _cached_variants(point, store, limit)
+        except ImportError as exc:
+            return Section("stability", "Designs that converge", available=False,
+                           missing=f"the certificates need PySCIPOpt ({exc})",
+                           seconds=time.perf_counter() - t0)
+        opts = default_options(fast)
+        dithered = simulate_variants(point, variants, replace(opts, dither=True))
+        plain = simulate_variants(point, variants, opts)
+        dithered = replace(dithered, point=label)
+        name = f"figures/stability_side_by_side_{k}.png"
+        side_by_side_figure(dithered, out / name)
+        figures.append(Figure(name, side_by_side_caption(dithered),
+                              _reading(variants, dithered, plain)))
+        cost = theorem4_cost(variants)
+        for st, v in variants.items():
+            tail = (plain[LABELS[st]].tail_mean if v.gain is not None else np.nan)
+            rows.append([label, LABELS[st], v.status, _num(v.lower), _num(v.upper),
+                         _num(v.gap, "{:.1e}"), _num(v.de_cost),
+                         _num(v.mean_square_rate, "{:.4f}"),
+                         "yes" if v.converges else "NO", _num(v.floor, "{:.4g}"),
+                         _num(tail, "{:.4g}"), f"{v.seconds:.1f}"])
+        data[label] = {"variants": {st: v.to_dict() for st, v in variants.items()},
+                       "theorem4_cost": cost,
+                       "side_by_side": [r.to_dict() for r in dithered.runs],
+                       "side_by_side_paper_quantizer": [r.to_dict() for r in plain.runs]}
+        findings.append(_finding(label, variants, cost))
+        if k == 0 and np.isfinite(cost[0]):
+            ms = variants["mean_square"]
+            span = (f"{cost[0]:+.1%}" if f"{cost[0]:+.1%}" == f"{cost[1]:+.1%}" else
+                    f"{cost[0]:+.1%} to {cost[1]:+.1%}")
+            heads.append((f"Theorem 4's test costs {span} "
+                          f"(certified) at the {label.split(' (')[0]} point and its optimum "
+                          f"diverges (rate {variants['theorem4'].mean_square_rate:.3f}); the "
+                          f"exact mean-square condition gives a certified optimum that "
+                          f"converges (rate {ms.mean_square_rate:.3f}) to its quantization "
+                          f"floor.", "stability"))
+    body = table(["point", "design problem", "status", "lower bound", "upper bound (verified)",
+                  "gap", "J of DE", "mean-square rate", "converges", "floor E[X'QX]",
+                  "tail, paper's quantizer", "seconds"], rows)
+    body += ("<p class='meta'>Design problems: P1 with Theorem 4's test P1c (as printed), "
+             "with the exact condition r(T_K(eps_c)) &lt;= rho instead (mean square), and "
+             "with both. Each certified by SCIP (gap 1e-4, time limit "
+             f"{esc(limit)} s per problem; derivations/mean_square_design.py: the least loss "
+             "stays optimal), every verified design's rate below rho proved by a Lyapunov "
+             "matrix (Cholesky). Floor: the stationary E[X'QX] of the loop with white "
+             "quantization noise (simulate.floor); the tail is the Monte-Carlo level of the "
+             "last 20 % of the steps with the paper's deterministic quantizer.</p>")
+    data["headlines"] = heads
+    return Section("stability", "Designs that converge", findings=tuple(findings), body=body,
+                   figures=tuple(figures), seconds=time.perf_counter() - t0, data=data)
+
+
+def _finding(label: str, variants: dict[str, VariantResult], cost) -> str:
+    t4, ms, both = (variants[s] for s in ("theorem4", "mean_square", "both"))
+    if not np.isfinite(cost[0]):
+        return (f"At the {label} point: P1 {t4.status}, mean square {ms.status}, both "
+                f"{both.status} ({t4.reason or ms.reason or both.reason}).")
+    both_txt = (f"both conditions together cost {both.upper / t4.lower - 1:+.2%} at most over "
+                f"P1's optimum" if np.isfinite(both.upper) else f"both: {both.status}")
+    return (f"At the {label} point P1's certified optimum (J* in [{t4.lower:.7g}, "
+            f"{t4.upper:.7g}]) has exact mean-square rate {t4.mean_square_rate:.4f}"
+            f"{' and diverges' if not t4.converges else ''}; with the exact condition J* is "
+            f"in [{ms.lower:.7g}, {ms.upper:.7g}] at rate {ms.mean_square_rate:.4f}: "
+            f"Theorem 4 costs {cost[0]:+.2%} to {cost[1]:+.2%}; {both_txt}.")
+
+
+def _reading(variants, dithered, plain) -> str:
+    parts = []
+    for st, v in variants.items():
+        if v.gain is None:
+            continue
+        d, p = dithered[LABELS[st]], plain[LABELS[st]]
+        if not d.converges:
+            parts.append(f"{LABELS[st]} diverges (rate {d.rate:.4f})")
+            continue
+        if d.model_settle_step is None:  # the model itself is not within 10 % of the floor
+            tenfold = np.log(10.0) / -np.log(d.rate) if 0 < d.rate < 1 else np.inf
+            parts.append(f"{LABELS[st]} converges but slowly (rate {d.rate:.4f}: the excess "
+                         f"over the floor {d.floor:.3g} shrinks tenfold every {tenfold:.0f} "
+                         f"steps) and is still at {d.tail_mean:.3g} at the end of the run")
+            continue
+        parts.append(f"{LABELS[st]} reaches its floor by step {d.model_settle_step} (within "
+                     f"10 %), the simulation's level by step {d.settle_step}: "
+                     f"{d.tail_mean:.3g} against the floor {d.floor:.3g} with dither, "
+                     f"{p.tail_mean / d.floor:.2f} x the floor with the paper's quantizer")
+    return "; ".join(parts) + "."
