@@ -20,7 +20,8 @@ from notebook_client import HeadlessClient  # noqa: E402  (needs nbclient)
 
 NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
 EXPECTED = ("01_paper_reproduction", "02_derivations_and_errata", "03_bounds_vs_de",
-            "04_sensitivity_maps", "05_queue_model", "06_fleet_allocation")
+            "04_sensitivity_maps", "05_queue_model", "06_fleet_allocation",
+            "07_designs_that_converge")
 
 # Limits that turn a stall into a failure with a stack dump instead of idling. The slowest
 # fast-mode cell takes about 15 s on a quiet 2-core machine and 40 s on a loaded one.
