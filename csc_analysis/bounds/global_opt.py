@@ -364,6 +364,10 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
             if cand is not None and (best is None or cand[1] < best[1]):
                 best = cand
     upper = best[1] if best is not None else np.inf
+    # mean_square decided by the relaxation alone: the bound is of the problem without any
+    # stability condition, in which rho does not enter; it bounds J* at every rho
+    checks["lower_independent_of_rho"] = bool(
+        not uses_theorem4(prob.stability) and "scip_mean_square_block" not in checks)
     if np.isfinite(upper) and lower > upper:
         return _result(ERROR, prob, t0, tol, loss, lower=lower, upper=upper, solver=solver,
                        solver_status=st, nodes=nodes, design=best, checks=checks,
