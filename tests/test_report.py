@@ -74,8 +74,8 @@ def test_certification_and_fleet_sections_hold_their_own_numbers(report):
 
 def test_every_section_is_built_with_computed_findings(report):
     ids = [s.id for s in report.sections]
-    assert ids == ["scenario", "errata", "reproduction", "maps", "bounds", "certify", "fleet",
-                   "extra", "queues"]
+    assert ids == ["scenario", "errata", "reproduction", "maps", "bounds", "certify",
+                   "stability", "fleet", "extra", "queues"]
     assert "<section id='extra'>" in report.path.read_text()
     for s in report.sections:
         if s.id == "extra":
@@ -335,3 +335,35 @@ def test_certified_subgrid_axes_of_the_default_grids():
         assert sub[name] == [full[name][k] for k in (3, 7, 11, 15, 19)]
     assert sub["sensing.bits"] == full["sensing.bits"]
     assert [len(v) for v in subgrid_axes(default_grids(True).main).values()] == [1, 1, 3]
+
+
+def test_stability_section_certifies_the_three_design_problems(report):
+    """The section's verified designs, re-checked here: their exact rates recomputed from
+    the gains (the 9 x 9 Kronecker operator), the mean-square design below rho, P1's
+    optimum above 1 at Table II, and the bracket of what Theorem 4 costs from the two
+    certified brackets."""
+    from csc_analysis.bounds.mean_square import mean_square_rate
+    from csc_analysis.model.design import P1Problem, evaluate_designs
+
+    sec = {s.id: s for s in report.sections}["stability"]
+    assert sec.available and sec.figures
+    label = next(k for k in sec.data if k != "headlines")
+    variants = sec.data[label]["variants"]
+    assert set(variants) == {"theorem4", "mean_square", "both"}
+    sc = table2()
+    for st, v in variants.items():
+        assert v["lower"] <= v["upper"]
+        if v["gain"] is None:
+            continue
+        prob = P1Problem.from_scenario(sc.with_overrides({"control.stability": st}))
+        k = np.asarray(v["gain"], float).reshape(1, 1, 1, 3)
+        ev = evaluate_designs(prob, k, np.array([[v["w_u"]]]), np.array([[v["w_d"]]]))
+        assert ev.feasible[0, 0] and ev.cost[0, 0] == pytest.approx(v["upper"], rel=1e-12)
+        rate = mean_square_rate(prob.a_tilde, prob.b_tilde, k[0, 0], v["packet_loss"])
+        assert rate == pytest.approx(v["mean_square_rate"], rel=1e-10)
+    assert variants["theorem4"]["mean_square_rate"] > 1.0
+    assert variants["mean_square"]["mean_square_rate"] <= sc.control.rho
+    lo, hi = sec.data[label]["theorem4_cost"]
+    t4, ms = variants["theorem4"], variants["mean_square"]
+    assert lo == pytest.approx(t4["lower"] / ms["upper"] - 1) and lo <= hi and lo > 0
+    assert (report.path.parent / sec.figures[0].path).stat().st_size > 10_000

@@ -103,6 +103,8 @@ def stability_section(sc: Scenario, out: Path, fast: bool, progress: bool) -> Se
                        "side_by_side": [r.to_dict() for r in dithered.runs],
                        "side_by_side_paper_quantizer": [r.to_dict() for r in plain.runs]}
         findings.append(_finding(label, variants, cost))
+        findings.append(f"Simulated at the {label} point ({opts.trials} trials x "
+                        f"{opts.steps} steps): {figures[-1].reading}")
         if k == 0 and np.isfinite(cost[0]):
             ms = variants["mean_square"]
             span = (f"{cost[0]:+.1%}" if f"{cost[0]:+.1%}" == f"{cost[1]:+.1%}" else

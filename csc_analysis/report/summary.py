@@ -16,8 +16,8 @@ from .html import Headline, Section
 MIN_HEADLINES, MAX_HEADLINES = 5, 8
 
 #: order in which sections' headlines are taken (others follow in page order)
-PRIORITY = ("maps", "bounds", "certify", "reproduction", "errata", "fleet", "queues",
-            "scenario")
+PRIORITY = ("maps", "bounds", "certify", "stability", "reproduction", "errata", "fleet",
+            "queues", "scenario")
 
 
 def _first_sentence(text: str) -> str:
