@@ -267,7 +267,12 @@ def test_verification_repairs_a_solver_point_outside_p1c(table2_certified):
     ev = evaluate_designs(prob, got[0][None, None], np.array([[res.w_u]]),
                           np.array([[res.w_d]]))
     assert ev.feasible[0, 0] and got[1] == pytest.approx(res.upper, rel=1e-6)
-    assert verify_design(prob, k, res.w_u, res.w_d, []) is None  # no anchor: no design
+    # no anchor: the point pulled inside from the solver's point serves as one, and the
+    # design it gives is feasible and as cheap as the certified one (to 1e-6)
+    got = verify_design(prob, k, res.w_u, res.w_d, [])
+    ev = evaluate_designs(prob, got[0][None, None], np.array([[res.w_u]]),
+                          np.array([[res.w_d]]))
+    assert ev.feasible[0, 0] and got[1] == pytest.approx(res.upper, rel=1e-6)
 
 
 def test_time_limit_gives_a_valid_bracket():
