@@ -25,7 +25,6 @@ from .errors import ScenarioError
 from .model.links import LinkParams, snr_db_to_linear
 from .model.sensing import check_box
 from .validation import (
-    as_float_array,
     check_in_range,
     check_matrix,
     check_nonnegative_int,
@@ -36,6 +35,31 @@ from .validation import (
     check_symmetric_psd,
     check_vector,
 )
+
+#: largest quantization resolution r [bits]: 2^r cells of the box; a float64 (53-bit
+#: mantissa) cannot resolve finer cells, and 2.0**r overflows beyond 1023
+MAX_BITS = 52
+#: SNR range [dB] of a link: beyond it the linear SNR and Theorem 1's forms leave float64's
+#: accurate range (10^(SNR/10) overflows at about 3,080 dB)
+SNR_DB_RANGE = (-100.0, 200.0)
+#: largest total bandwidth W_0 [Hz] (1 THz, beyond every radio band): above it the
+#: capacities' products (theta W SNR beta) and the solver's coefficients lose their accuracy
+MAX_BANDWIDTH_HZ = 1e12
+#: largest growth Tr(A~'A~)^tau_max of the estimation-error bound F_e (Longeq_1) over the
+#: delivered indices tau <= floor(D_c,max / T_d); and at most this many indices
+MAX_ERROR_GROWTH = 1e200
+MAX_DELAY_STEPS = 10**6
+
+
+def max_d_max_s(trace_a: float, sample_time_s: float) -> float:
+    """The largest D_c,max [s] the model evaluates in float64 for a plant with
+    ``Tr(A~'A~) = trace_a`` and sample time T_d [s]: tau_max = floor(D_c,max / T_d) <=
+    min(MAX_DELAY_STEPS, log(MAX_ERROR_GROWTH) / log(trace_a)) (the bound F_e of Longeq_1
+    grows as trace_a**tau_max); any D_c,max below the next multiple of T_d is accepted."""
+    steps = float(MAX_DELAY_STEPS)
+    if trace_a > 1.0:
+        steps = min(steps, float(np.floor(np.log(MAX_ERROR_GROWTH) / np.log(trace_a))))
+    return float(sample_time_s * (steps + 1.0) * (1.0 - 1e-9))
 
 
 def _frozen_array(a: np.ndarray) -> np.ndarray:
@@ -136,6 +160,12 @@ class Sensing:
         lo, hi = check_box(self.box_lower, self.box_upper, n, prefix="sensing.")
         object.__setattr__(self, "box_lower", _frozen_array(lo))
         object.__setattr__(self, "box_upper", _frozen_array(hi))
+        big = isinstance(self.bits, int | np.integer) and not isinstance(self.bits, bool) \
+            and self.bits > MAX_BITS  # (a huge int is shown as given, not as a float)
+        if big or check_positive_int("sensing.bits", self.bits) > MAX_BITS:
+            raise ScenarioError(f"sensing.bits must be an integer in [1, {MAX_BITS}] (2^r "
+                                f"quantizer cells; float64 cannot resolve finer ones), got "
+                                f"{self.bits!r}")
         object.__setattr__(self, "bits", check_positive_int("sensing.bits", self.bits))
         if self.bits_per not in ("sample", "component"):
             raise ScenarioError(
@@ -151,7 +181,9 @@ class LinkSpec:
     theta: float
 
     def _validate(self, name: str) -> None:
-        object.__setattr__(self, "snr_db", float(as_float_array(f"{name}.snr_db", self.snr_db)))
+        object.__setattr__(self, "snr_db", _scalar(f"{name}.snr_db", self.snr_db,
+                                                   check_in_range, low=SNR_DB_RANGE[0],
+                                                   high=SNR_DB_RANGE[1]))
         object.__setattr__(self, "beta", _scalar(f"{name}.beta", self.beta))
         object.__setattr__(self, "theta", _scalar(f"{name}.theta", self.theta, unit="1/bit"))
 
@@ -178,6 +210,9 @@ class Network:
         object.__setattr__(self, "total_bandwidth_hz",
                            _scalar("network.total_bandwidth_hz", self.total_bandwidth_hz,
                                    unit="Hz"))
+        if self.total_bandwidth_hz > MAX_BANDWIDTH_HZ:
+            raise ScenarioError(f"network.total_bandwidth_hz must lie in (0, "
+                                f"{MAX_BANDWIDTH_HZ:g}] Hz, got {self.total_bandwidth_hz:g}")
         object.__setattr__(self, "d_max_s", _scalar("network.d_max_s", self.d_max_s, unit="s"))
 
 
@@ -258,6 +293,13 @@ class Scenario:
         self.network._validate()
         self.de._validate()
         self.simulation._validate()
+        d_hi = max_d_max_s(float(np.sum(self.plant.a_tilde**2)), self.plant.sample_time_s)
+        if self.network.d_max_s > d_hi:
+            raise ScenarioError(
+                f"network.d_max_s must lie in (0, {d_hi:.6g}] s for this plant, got "
+                f"{self.network.d_max_s:g} (T_d = {self.plant.sample_time_s:g} s; the "
+                f"estimation-error bound of Longeq_1 grows as Tr(A~'A~)^(D_c,max/T_d) = "
+                f"{float(np.sum(self.plant.a_tilde**2)):.4g}^(D_c,max/T_d))")
 
     # -- conversions -------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -357,9 +399,13 @@ def read_toml(path: str | Path, what: str = "scenario") -> dict[str, Any]:
     naming ``what`` (``"scenario"``, ``"grid"``) and the path."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ScenarioError(f"cannot read {what} file {str(path)!r}: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{what} file {str(path)!r} is not a UTF-8 text (TOML) file: "
+                            f"byte {exc.start} is {exc.object[exc.start:exc.start + 1]!r}"
+                            ) from exc
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -46,8 +46,6 @@ terminal cost) enters as in :func:`evaluate_designs`.
 from __future__ import annotations
 
 import contextlib
-import os
-import sys
 import time
 from dataclasses import dataclass, field
 
@@ -194,8 +192,10 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
     ----------
     problem : a :class:`~csc_analysis.model.design.P1Problem`.
     gap : relative gap ``(upper - lower) / upper`` to reach, in (0, 1).
-    time_limit_s : limit of SCIP's branch and bound [s], > 0 (the bandwidth preprocessing,
-        about 0.3 s, and the verification come on top).
+    time_limit_s : limit of the whole certificate [s], finite and > 0: the bandwidth
+        preprocessing's refinement stops at half of it, SCIP gets what is left, and the
+        convex cross-check is skipped once it is spent. Only the fixed parts (the first
+        budget-line grid and split, about 0.3 s, and the verification) can overrun it.
     warm_start : a feasible design's gain K (m, n) or an object with a ``gain`` attribute
         (e.g. :class:`~csc_analysis.optimize.p1.DEResult`); it is verified like any other
         candidate and bounds the result from above.
@@ -224,7 +224,8 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
     except ImportError as exc:
         return _result(ERROR, prob, t0, tol, None, solver="unavailable", solver_status="",
                        reason=f"PySCIPOpt is not installed ({exc})")
-    loss = reachable_loss(prob)
+    deadline = t0 + time_limit_s
+    loss = reachable_loss(prob, deadline=t0 + 0.5 * time_limit_s)
     if loss.status == UNREACHABLE:
         return _result(INFEASIBLE, prob, t0, tol, loss, lower=np.inf, solver=solver,
                        solver_status="not run", reason=f"no feasible bandwidth split: "
@@ -251,13 +252,13 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
     sm = build_model(prob, loss.eps_lower, formulation)
     mdl = sm.model
     mdl.setParam("limits/gap", gap / 2)
-    mdl.setParam("limits/time", time_limit_s)
+    mdl.setParam("limits/time", max(deadline - time.perf_counter(), 0.01))
     mdl.setParam("parallel/maxnthreads", 1)
     tol["feastol"] = float(mdl.getParam("numerics/feastol"))
     if best is not None:
         _add_start(mdl, sm, prob, transfer_gain(best[0], best[2], loss.eps_lower))
     try:
-        with _quiet_stderr():  # SoPlex prints tolerance notes on fd 2 despite hideOutput
+        with _quiet_stderr():  # SoPlex prints on fds 1 and 2 despite hideOutput
             mdl.optimize()
     except Exception as exc:  # a crashing solver yields no bound
         return _result(ERROR, prob, t0, tol, loss, solver=solver, solver_status="crashed",
@@ -288,15 +289,18 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
                        solver_status=st, nodes=nodes, design=best, checks=checks,
                        reason="the dual bound exceeds a verified design's cost: the solver's "
                        "bound is not trusted")
-    if cross_check:
+    if cross_check and time.perf_counter() < deadline:
         checks.update(_convex_check(prob, lower))
+    elif cross_check:
+        checks["convex_check"] = "skipped: the time limit was spent"
     rel = (upper - lower) / upper if np.isfinite(upper) and upper > 0 else np.inf
-    if st == "timelimit":
+    if best is not None and rel <= gap:  # the verified bracket decides, whatever SCIP says
+        status, why = OPTIMAL, ("" if st != "timelimit" else "the verified bracket met the "
+                                "gap when SCIP's time limit struck")
+    elif st == "timelimit":
         status, why = TIME_LIMIT, f"time limit of {time_limit_s:g} s reached"
     elif best is None:
         status, why = ERROR, f"SCIP status {st!r} but no candidate passed the verification"
-    elif rel <= gap:
-        status, why = OPTIMAL, ""
     else:
         status, why = ERROR, (f"SCIP stopped with status {st!r} but the verified bracket has "
                               f"gap {rel:.3g} > {gap:g}")
@@ -306,21 +310,12 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
 
 @contextlib.contextmanager
 def _quiet_stderr():
-    """Send the C-level stderr (file descriptor 2) to /dev/null for the duration."""
-    try:
-        fd = sys.stderr.fileno()
-    except (AttributeError, OSError, ValueError):  # no real stderr (e.g. captured)
+    """Send the C-level stdout and stderr (file descriptors 1 and 2) to /dev/null for the
+    duration (C stdio buffers flushed before they are restored)."""
+    from ..fdio import quiet_c_output
+
+    with quiet_c_output():
         yield
-        return
-    sys.stderr.flush()
-    saved = os.dup(fd)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), fd)
-            yield
-    finally:
-        os.dup2(saved, fd)
-        os.close(saved)
 
 
 def _warm_loss(warm_eps, loss: ReachableLoss) -> float:
@@ -358,7 +353,7 @@ def _result(status, prob, t0, tol, loss, *, lower=-np.inf, upper=np.inf, solver=
         gain, upper, eps = design[0], float(design[1]), float(design[2])
         w_u, w_d = float(loss.w_u), float(loss.w_d)
     rel = ((upper - lower) / upper if np.isfinite(upper) and upper > 0 and np.isfinite(lower)
-           else (0.0 if status == INFEASIBLE else np.inf))
+           and lower <= upper else (np.nan if status in (INFEASIBLE, ERROR) else np.inf))
     return CertifyResult(status=status, lower=float(lower), upper=float(upper), gap=float(rel),
                          gain=gain, w_u=w_u, w_d=w_d, packet_loss=eps,
                          verified=design is not None, nodes=int(nodes),

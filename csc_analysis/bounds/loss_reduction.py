@@ -39,6 +39,7 @@ the stable form of Theorem 2 in floating point; ``eps_lower`` is lowered by
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,6 +91,8 @@ def transfer_gain(gain, eps_from: float, eps_to: float) -> np.ndarray:
     For ``eps_to <= eps_from`` the result is no larger entrywise (it stays in the gain box),
     costs no more and still meets Theorem 4 (module docstring, step 2).
     """
+    if eps_to == eps_from or eps_to >= 1.0:  # at eps = 1 every command is lost: L = 0 for
+        return np.asarray(gain, dtype=float).copy()  # any gain, all are equivalent
     return np.asarray(gain, dtype=float) * ((1.0 - eps_from) / (1.0 - eps_to))
 
 
@@ -193,8 +196,12 @@ def _printed_defined(prob: P1Problem, ev) -> tuple[bool, str]:
                    f"{pr!r} off the stable {st!r}")
 
 
+MAX_REFINED_CELLS = 4096  # at most this many cells are refined per round (memory bound)
+
+
 def reachable_loss(problem: P1Problem, *, instance: int = 0, cells: int = 4096,
-                   refine: int = 64, rounds: int = 3, split=None) -> ReachableLoss:
+                   refine: int = 64, rounds: int = 3, split=None,
+                   deadline: float | None = None) -> ReachableLoss:
     """The least loss P1's bandwidth constraints allow, bracketed (module docstring).
 
     Parameters
@@ -210,6 +217,11 @@ def reachable_loss(problem: P1Problem, *, instance: int = 0, cells: int = 4096,
         used instead of :func:`~csc_analysis.bounds.bandwidth.optimal_split`; its split is
         re-verified like any other candidate; ``eps_lower`` stays a valid lower end
         whatever split is given (the split only decides which cells are refined).
+    deadline : a :func:`time.perf_counter` value after which no further refinement round
+        starts (``eps_lower`` stays valid, only wider). Each round refines at most
+        :data:`MAX_REFINED_CELLS` cells (those of lowest bound), so time and memory stay
+        bounded where the loss is flat along the budget line (tiny D_c,max: eps ~ 1
+        everywhere, every cell below the verified loss by rounding).
 
     Raises
     ------
@@ -259,8 +271,10 @@ def reachable_loss(problem: P1Problem, *, instance: int = 0, cells: int = 4096,
     n_cells = cells
     for _ in range(rounds):  # refine the cells that could still hold a lower loss
         low = np.flatnonzero(lb < eps_min)
-        if low.size == 0:
+        if low.size == 0 or (deadline is not None and time.perf_counter() > deadline):
             break
+        if low.size > MAX_REFINED_CELLS:  # the lowest bounds first; the rest keep theirs
+            low = low[np.argsort(lb[low], kind="stable")[:MAX_REFINED_CELLS]]
         sub = [np.linspace(edges[i], edges[i + 1], refine + 1) for i in low]
         edges = np.unique(np.concatenate([edges, *sub]))
         lb = _cell_bounds(prob, edges)

@@ -6,11 +6,12 @@ import argparse
 import json
 import os
 import sys
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..errors import DimensionError
+from ..errors import DimensionError, InvalidArgumentError
 from ..jsonutil import to_jsonable
 from ..model.design import CONSTRAINT_LABELS
 from ..scenario import Scenario, load, parse_override, preset
@@ -51,10 +52,61 @@ def operating_point_scenario(args: argparse.Namespace) -> Scenario:
     """:func:`scenario_from_args`, then ``--rho``/``--d-max``/``--r`` where given (validated
     by the scenario, like any ``--set``)."""
     sc = scenario_from_args(args)
-    over = {key: value for key, value in (("control.rho", args.rho),
-                                          ("network.d_max_s", args.d_max),
-                                          ("sensing.bits", args.r)) if value is not None}
-    return sc.with_overrides(over) if over else sc
+    for flag, key, value in (("--rho", "control.rho", args.rho),
+                             ("--d-max", "network.d_max_s", args.d_max),
+                             ("--r", "sensing.bits", args.r)):
+        if value is not None:  # one at a time, so that a refusal names the flag typed
+            try:
+                sc = sc.with_overrides({key: value})
+            except InvalidArgumentError as exc:
+                raise type(exc)(f"{flag} {value}: {exc}") from exc
+    return sc
+
+
+def check_seed(flag: str, value) -> int:
+    """A seed given on the command line: an integer >= 0 (one-line error naming ``flag``)."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise InvalidArgumentError(f"{flag} must be an integer >= 0, got {value!r}")
+    return value
+
+
+def check_number(flag: str, value: float, low: float, high: float, *, low_open: bool = True,
+                 high_open: bool = False, unit: str = "") -> float:
+    """A float flag within [low, high] (ends open as asked), finite: one-line error naming
+    ``flag``, the range and the value."""
+    lb, hb = "(" if low_open else "[", ")" if high_open else "]"
+    ok = (np.isfinite(value) and (value > low if low_open else value >= low)
+          and (value < high if high_open else value <= high))
+    if not ok:
+        u = f" {unit}" if unit else ""
+        raise InvalidArgumentError(f"{flag} must lie in {lb}{low:g}, {high:g}{hb}{u}, "
+                                   f"got {value!r}")
+    return float(value)
+
+
+def check_output_dir(flag: str, path) -> Path:
+    """An output folder, checked before any work: an existing directory we can write into,
+    or one that can be created (it is created here; one-line error naming ``flag`` else)."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise InvalidArgumentError(f"{flag} {str(p)!r} exists and is not a directory; give a "
+                                   f"folder (new or existing)")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InvalidArgumentError(f"{flag} {str(p)!r} cannot be created: "
+                                   f"{exc.strerror or exc}") from exc
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise InvalidArgumentError(f"{flag} {str(p)!r} is a directory without write "
+                                   f"permission")
+    return p
+    parent = p.absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise InvalidArgumentError(f"{flag} {str(p)!r} cannot be created: {str(parent)!r} is "
+                                   f"not a writable directory")
+    return p
 
 
 def add_variant_argument(parser: argparse.ArgumentParser) -> None:

@@ -38,12 +38,31 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ScenarioError
+from ..errors import InvalidArgumentError, ScenarioError
 from ..model.sensing import uplink_arrival_rate
-from ..scenario import Scenario, load, preset, read_toml
+from ..scenario import MAX_BANDWIDTH_HZ, SNR_DB_RANGE, Scenario, load, preset, read_toml
 from ..validation import check_nonnegative_int, check_positive, check_positive_int
 
 _PATH_LOSS_KEYS = ("exponent", "reference_distance_m", "uplink_snr_db", "downlink_snr_db")
+#: the most loops a fleet may have (checked before any per-loop array is allocated)
+MAX_LOOPS = 1_000_000
+
+
+def check_total_bandwidth(value) -> float:
+    """W_0 [Hz] of a fleet: in (0, MAX_BANDWIDTH_HZ], the single-loop scenario's range."""
+    w0 = float(check_positive("fleet.total_bandwidth_hz", value, "Hz"))
+    if w0 > MAX_BANDWIDTH_HZ:
+        raise ScenarioError(f"fleet.total_bandwidth_hz must lie in (0, {MAX_BANDWIDTH_HZ:g}] "
+                            f"Hz, got {w0:g}")
+    return w0
+
+
+def check_n_loops(name: str, n) -> int:
+    """A number of loops: an integer in [1, MAX_LOOPS]."""
+    n = check_positive_int(name, n)
+    if n > MAX_LOOPS:
+        raise ScenarioError(f"{name} must be an integer in [1, {MAX_LOOPS:,}], got {n:,}")
+    return n
 
 
 @dataclass(frozen=True)
@@ -64,6 +83,16 @@ class PathLoss:
         d = check_positive("distance_m", distance_m, "m")
         drop = 10.0 * self.exponent * np.log10(d / self.reference_distance_m)
         return self.uplink_snr_db - drop, self.downlink_snr_db - drop
+
+    def distance_range(self) -> tuple[float, float]:
+        """The distances [m] whose SNRs (both links) stay in the scenario's SNR range."""
+        lo_db, hi_db = SNR_DB_RANGE
+        scale = 10.0 * self.exponent
+        d_lo = self.reference_distance_m * 10.0 ** (
+            (max(self.uplink_snr_db, self.downlink_snr_db) - hi_db) / scale)
+        d_hi = self.reference_distance_m * 10.0 ** (
+            (min(self.uplink_snr_db, self.downlink_snr_db) - lo_db) / scale)
+        return float(d_lo), float(d_hi)
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,7 +166,7 @@ def fleet_from_scenarios(scenarios: list[Scenario], total_bandwidth_hz: float, *
                          names: list[str] | None = None, distance_m=None, name: str = "fleet",
                          path_loss: PathLoss | None = None) -> Fleet:
     """A fleet from one validated scenario per loop (their W_0 is replaced by the fleet's)."""
-    w0 = float(check_positive("fleet.total_bandwidth_hz", total_bandwidth_hz, "Hz"))
+    w0 = check_total_bandwidth(total_bandwidth_hz)
     if not scenarios:
         raise ScenarioError("a fleet needs at least one loop (N >= 1), got N = 0")
     n = scenarios[0].n_states
@@ -217,7 +246,10 @@ def fleet_from_dict(data: dict[str, Any], base_dir: str | Path = ".") -> Fleet:
     loops = data.get("loop")
     if not isinstance(loops, list) or not loops:
         raise ScenarioError("a fleet needs at least one [[loop]] table (N >= 1), got none")
-    w0 = float(check_positive("fleet.total_bandwidth_hz", fl["total_bandwidth_hz"], "Hz"))
+    w0 = check_total_bandwidth(fl["total_bandwidth_hz"])
+    if len(loops) > MAX_LOOPS:
+        raise ScenarioError(f"a fleet file may hold at most {MAX_LOOPS:,} [[loop]] tables, "
+                            f"got {len(loops):,}")
     scs, names, dist = [], [], []
     for i, lp in enumerate(loops):
         if not isinstance(lp, dict):
@@ -237,14 +269,18 @@ def fleet_from_dict(data: dict[str, Any], base_dir: str | Path = ".") -> Fleet:
             except (TypeError, ValueError) as exc:
                 raise ScenarioError(f"loop {nm!r}: distance_m must be a number > 0 m, "
                                     f"got {d!r}") from exc
-            su, sd = pl.snr_db(d) if d > 0 else (None, None)
-            if su is None:
-                raise ScenarioError(f"loop {nm!r}: distance_m must be > 0 m, got {d!r}")
+            d_lo, d_hi = pl.distance_range()
+            if not d_lo <= d <= d_hi:  # NaN fails too
+                raise ScenarioError(f"loop {nm!r}: distance_m must lie in [{d_lo:.4g}, "
+                                    f"{d_hi:.4g}] m (SNRs within {SNR_DB_RANGE[0]:g} to "
+                                    f"{SNR_DB_RANGE[1]:g} dB under [fleet.path_loss]), got "
+                                    f"{d!r}")
+            su, sd = pl.snr_db(d)
             over["uplink.snr_db"], over["downlink.snr_db"] = float(su), float(sd)
         try:
             sc = base.with_overrides(over)
-        except ScenarioError as exc:
-            raise ScenarioError(f"loop {nm!r}: {exc}") from exc
+        except InvalidArgumentError as exc:  # every field check, not only ScenarioError's
+            raise ScenarioError(f"loop {nm!r} (number {i}): {exc}") from exc
         scs.append(sc)
         names.append(nm)
         dist.append(np.nan if d is None else float(d))
@@ -255,8 +291,13 @@ def fleet_from_dict(data: dict[str, Any], base_dir: str | Path = ".") -> Fleet:
 
 
 def load_fleet(path: str | Path) -> Fleet:
-    """Read a fleet TOML file (module docstring); malformed input raises ScenarioError."""
-    return fleet_from_dict(read_toml(path, "fleet"), Path(path).parent)
+    """Read a fleet TOML file (module docstring); malformed input raises ScenarioError
+    naming the file (and the loop, where one is at fault)."""
+    data = read_toml(path, "fleet")
+    try:
+        return fleet_from_dict(data, Path(path).parent)
+    except InvalidArgumentError as exc:
+        raise ScenarioError(f"fleet file {str(path)!r}: {exc}") from exc
 
 
 def fleet_to_dict(fleet: Fleet) -> dict[str, Any]:
@@ -297,7 +338,7 @@ def random_fleet(n: int, seed: int, *, template: Scenario | None = None,
     SNRs follow ``path_loss`` (default: exponent 3, Table II's 30/33 dB at 10 m); W_0 =
     ``n * bandwidth_per_loop_hz``. Built as arrays, without one Scenario per loop.
     """
-    n = check_positive_int("n", n)
+    n = check_n_loops("n", n)
     seed = check_nonnegative_int("seed", seed)
     r_max = float(check_positive("cell_radius_m", cell_radius_m, "m"))
     r_min = float(check_positive("min_distance_m", min_distance_m, "m"))

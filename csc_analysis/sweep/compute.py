@@ -71,7 +71,8 @@ VARIABLES: dict[str, tuple[str, str, str]] = {
                          "(0: certified infeasible without a solve); only with "
                          "sweep.gain_branch_nodes > 0"),
     "gap": ("1", "bound", "(J - lower bound) / J: an upper bound on the design's relative "
-            "optimality gap (blank where the lower bound is +inf: P1 certified infeasible)"),
+            "optimality gap (blank where the design is infeasible or the lower bound is "
+            "+inf: P1 certified infeasible)"),
     "certified_lower_bound": ("1", "bound", "SCIP's certified dual bound on J* of P1 at the "
                               "point (bounds.global_opt.certify_p1, less 1e-9 relative; "
                               "+inf where P1 is certified infeasible, NaN where the solver "
@@ -377,7 +378,8 @@ def _compute_chunk(task: ChunkTask) -> xr.Dataset:
     data.update(best_rate_lower=best[:, 0], best_rate_upper=best[:, 1],
                 max_loss_lower=tol[:, 0], max_loss_upper=tol[:, 1], lower_bound=lb)
     with np.errstate(divide="ignore", invalid="ignore"):
-        data["gap"] = np.where(np.isfinite(lb), (data["cost"] - lb) / data["cost"], np.nan)
+        data["gap"] = np.where(np.isfinite(lb) & (data["feasible"] > 0),  # a design's gap
+                               (data["cost"] - lb) / data["cost"], np.nan)  # only if feasible
     data.update(_monte_carlo(grid, scenarios, design, grid.point_seeds(pts, 1)))
     if grid.options.certify:
         data.update(_certified_bound(problem, grid, design, data["cost"], loss,

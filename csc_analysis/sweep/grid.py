@@ -66,6 +66,14 @@ Design = Literal["de", "lq_split"]
 _CERTIFY_FIELDS = ("certify", "certify_gap", "certify_time_limit_s")
 _GAIN_BRANCH_FIELDS = ("gain_branch_nodes", "gain_branch_gap")
 DESIGNS: tuple[str, ...] = ("de", "lq_split")
+#: the largest axis and the largest grid accepted (checked before anything is allocated:
+#: a store holds every variable at every point)
+MAX_AXIS_VALUES = 1_000_000
+MAX_POINTS = 1_000_000
+#: grids of at most this many axes have every corner (each axis at its first or last value)
+#: validated as a whole scenario up front, which catches limits that involve two fields
+#: (e.g. D_c,max against the plant's T_d) when they are monotone in each
+_MAX_CORNER_AXES = 8
 
 #: fields whose change forbids sharing one batched P1 call (plant, weights, horizon, DE box
 #: and DE settings are shared by every instance of a :class:`~csc_analysis.model.design.P1Problem`)
@@ -152,6 +160,10 @@ class SweepOptions:
         object.__setattr__(self, "gain_branch_gap", float(check_in_range(
             "sweep.gain_branch_gap", self.gain_branch_gap, 0.0, 1.0, low_open=True,
             high_open=True)))
+        if self.gain_branch_nodes and not self.bounds:
+            raise InvalidArgumentError(f"sweep.gain_branch_nodes = {self.gain_branch_nodes} "
+                                       f"tightens the lower bound, which sweep.bounds = false "
+                                       f"switches off; set one of them back")
 
     def identity(self) -> dict[str, Any]:
         """The options that decide the results (a store's identity): every field, except
@@ -251,6 +263,9 @@ def _axis_values(name: str, spec: Any) -> tuple[tuple, bool]:
             spec, scale = spec["scale"], True
         elif keys <= {"start", "stop", "num"} and keys >= {"start", "stop", "num"}:
             num = check_positive_int(f"axis {name!r} num", spec["num"])
+            if num > MAX_AXIS_VALUES:
+                raise ScenarioError(f"axis {name!r}: num must be an integer in [1, "
+                                    f"{MAX_AXIS_VALUES:,}], got {num:,}")
             spec = np.linspace(float(spec["start"]), float(spec["stop"]), num).tolist()
         else:
             raise ScenarioError(f"axis {name!r} must be a list of values, "
@@ -258,6 +273,9 @@ def _axis_values(name: str, spec: Any) -> tuple[tuple, bool]:
     if not isinstance(spec, list | tuple | np.ndarray):
         raise ScenarioError(f"axis {name!r} must be a list of values, got {spec!r}")
     vals = list(spec.tolist() if isinstance(spec, np.ndarray) else spec)
+    if len(vals) > MAX_AXIS_VALUES:
+        raise ScenarioError(f"axis {name!r} must hold at most {MAX_AXIS_VALUES:,} values, got "
+                            f"{len(vals):,}")
     if not vals:
         raise ScenarioError(f"axis {name!r} is empty; give at least one value")
     if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in vals):
@@ -330,7 +348,31 @@ def make_grid(axes: dict[str, Any], base: Scenario | None = None,
     names = [a.name for a in out]
     if len(set(names)) != len(names):
         raise ScenarioError(f"an axis is named twice: {names}")
+    n_points = int(np.prod([len(a.values) for a in out], dtype=float)) if out else 1
+    if n_points > MAX_POINTS:
+        raise ScenarioError(f"the grid must have at most {MAX_POINTS:,} points, got "
+                            f"{n_points:,} ({' x '.join(str(len(a.values)) for a in out)})")
+    _check_corners(base, out)
     return Grid(base, tuple(out), options)
+
+
+def _check_corners(base: Scenario, axes: list[Axis]) -> None:
+    """Validate the whole scenario at every corner of the grid (each axis at an end), so
+    that a combination the scenario refuses fails here, before a store exists."""
+    if not axes or len(axes) > _MAX_CORNER_AXES or len(axes) == 1:
+        return  # one axis: every value was checked against the base already
+    import itertools
+
+    ends = [sorted({0, len(a.values) - 1}) for a in axes]
+    for corner in itertools.product(*ends):
+        over = {a.name: a.override(base, a.values[i]) for a, i in zip(axes, corner,
+                                                                         strict=True)}
+        try:
+            base.with_overrides(over)
+        except InvalidArgumentError as exc:
+            shown = ", ".join(f"{k} = {a.values[i]!r}" for (k, a), i in
+                              zip(((a.name, a) for a in axes), corner, strict=True))
+            raise ScenarioError(f"grid point ({shown}): {exc}") from exc
 
 
 def grid_from_dict(data: dict[str, Any], base_dir: Path | None = None) -> Grid:

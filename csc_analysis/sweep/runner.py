@@ -46,12 +46,22 @@ def _progress(total: int, initial: int, enabled: bool, desc: str):
                 desc=desc, unit="chunk", dynamic_ncols=True, leave=True)
 
 
-def _connect(scheduler: str, timeout_s: float):
-    from distributed import Client
-
+def check_address(scheduler) -> None:
+    """A Dask scheduler address: ``proto://host[:port]`` or ``host:port``, port in
+    [1, 65535] (refused at once, before any connection attempt)."""
     if not isinstance(scheduler, str) or not _ADDRESS.match(scheduler.strip()):
         raise SchedulerUnreachableError(
             f"--scheduler must be an address such as tcp://127.0.0.1:8786, got {scheduler!r}")
+    port = re.search(r":(\d+)$", scheduler.strip())
+    if port and not 1 <= int(port.group(1)) <= 65535:
+        raise SchedulerUnreachableError(f"--scheduler {scheduler!r}: the port must be an "
+                                        f"integer in [1, 65535], got {int(port.group(1))}")
+
+
+def _connect(scheduler: str, timeout_s: float):
+    from distributed import Client
+
+    check_address(scheduler)
     try:
         return Client(scheduler.strip(), timeout=f"{timeout_s}s", set_as_default=False)
     except (OSError, TimeoutError) as exc:
@@ -59,6 +69,21 @@ def _connect(scheduler: str, timeout_s: float):
             f"cannot reach the Dask scheduler at {scheduler!r} within {timeout_s:g} s "
             f"({type(exc).__name__}); start one with 'dask scheduler' or drop --scheduler "
             f"to run in-process") from exc
+
+
+def _remove_empty_store(path: Path, existed: bool) -> None:
+    """Remove what :meth:`SweepStore.open` created for a new store (meta.json, an empty
+    chunks/ folder, the folder itself unless it existed before): only when no chunk was
+    written."""
+    import contextlib
+
+    chunks = path / "chunks"
+    if chunks.is_dir() and not any(chunks.iterdir()):
+        chunks.rmdir()
+    (path / "meta.json").unlink(missing_ok=True)
+    if not existed:
+        with contextlib.suppress(OSError):
+            path.rmdir()
 
 
 def check_executor_choice(workers: int | None, scheduler: str | None) -> None:
@@ -70,6 +95,8 @@ def check_executor_choice(workers: int | None, scheduler: str | None) -> None:
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
                                 or workers < 1):
         raise InvalidArgumentError(f"workers must be a positive integer, got {workers!r}")
+    if scheduler is not None:
+        check_address(scheduler)
 
 
 def run_sweep(grid: Grid, store: str | Path, *, workers: int | None = None,
@@ -95,11 +122,13 @@ def run_sweep(grid: Grid, store: str | Path, *, workers: int | None = None,
     """
     check_executor_choice(workers, scheduler)
     t0 = time.perf_counter()
-    SweepStore.check(store, grid)            # refuse before touching anything
+    new_store = SweepStore.check(store, grid) is None   # refuse before touching anything
+    existed = Path(store).exists()
     client = cluster = None
     if scheduler is not None:
         client = _connect(scheduler, connect_timeout_s)
     st = SweepStore.open(store, grid)
+    written = 0
     chunks = grid.chunks()
     done = st.finished()
     todo = [ChunkTask(grid, cid, pts) for cid, pts in enumerate(chunks) if cid not in done]
@@ -121,6 +150,7 @@ def run_sweep(grid: Grid, store: str | Path, *, workers: int | None = None,
             if client is None:
                 for task in todo:
                     st.write_chunk(task.chunk_id, compute_chunk(task))
+                    written += 1
                     bar.update(1)
             elif todo:
                 from distributed import as_completed
@@ -132,8 +162,13 @@ def run_sweep(grid: Grid, store: str | Path, *, workers: int | None = None,
                 ids = {f.key: t.chunk_id for f, t in zip(futures, todo, strict=True)}
                 for fut in as_completed(futures, loop=client.loop):
                     st.write_chunk(ids[fut.key], fut.result())
+                    written += 1
                     fut.release()
                     bar.update(1)
+    except BaseException:
+        if new_store and written == 0:  # nothing computed: leave no store behind that a
+            _remove_empty_store(Path(store), existed)  # corrected rerun would refuse
+        raise
     finally:
         if client is not None:
             client.close()

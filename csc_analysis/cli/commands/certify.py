@@ -12,6 +12,7 @@ from ..common import (
     add_operating_point_arguments,
     add_scenario_arguments,
     add_variant_argument,
+    check_seed,
     operating_point_scenario,
     print_json,
     print_table,
@@ -29,7 +30,8 @@ def add_certify_arguments(p: argparse.ArgumentParser, *, prefix: str = "") -> No
                    help="relative gap (upper - lower)/upper to reach, in (0, 1) (default 1e-4)")
     p.add_argument(f"--{prefix}time-limit", type=float, default=60.0, metavar="S",
                    dest="cert_time_limit",
-                   help="time limit of the branch and bound [s], > 0 (default 60)")
+                   help="time limit of the whole certificate [s], finite and > 0 "
+                   "(default 60)")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -68,14 +70,15 @@ def check_certify_arguments(args, prefix: str = "") -> None:
 
     if not 0.0 < args.cert_gap < 1.0:
         raise InvalidArgumentError(f"--{prefix}gap must lie in (0, 1), got {args.cert_gap!r}")
-    if not args.cert_time_limit > 0.0:
-        raise InvalidArgumentError(f"--{prefix}time-limit must be > 0 s, got "
-                                   f"{args.cert_time_limit!r}")
+    if not 0.0 < args.cert_time_limit < np.inf:
+        raise InvalidArgumentError(f"--{prefix}time-limit must be a finite number of seconds "
+                                   f"> 0, got {args.cert_time_limit!r}")
 
 
 def run(args: argparse.Namespace) -> int:
     variant = variant_from_args(args)
     check_certify_arguments(args)
+    check_seed("--seed", args.seed)
     sc = operating_point_scenario(args)
     prob = P1Problem.from_scenario(sc, variant=variant)
     de = solve_p1(prob, settings=sc.de, seed=args.seed)

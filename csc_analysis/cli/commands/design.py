@@ -11,12 +11,14 @@ from ..common import (
     add_operating_point_arguments,
     add_scenario_arguments,
     add_variant_argument,
+    check_seed,
     operating_point_scenario,
     print_json,
     print_residuals,
     print_table,
     variant_from_args,
 )
+from ._design_bounds import compute_bounds, tightest
 from .certify import add_certify_arguments, certificate, check_certify_arguments
 
 NAME = "design"
@@ -39,16 +41,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="also bracket min P1 with the global solver (csc certify's keys "
                    "under 'certificate')")
     add_certify_arguments(p, prefix="certify-")
+    p.add_argument("--gain-branch", type=int, default=256, metavar="BOXES",
+                   help="the McCormick bound branched on K (bounds.gain_branch) with at most "
+                   "BOXES boxes, stopping at a 10%% gap (default 256; 0: off)")
+    p.add_argument("--all-bounds", action="store_true",
+                   help="list every lower bound computed under 'bounds' (lower_bound is "
+                   "the tightest of them)")
 
 
 def design(args: argparse.Namespace) -> dict:
     # bounds/ imports cvxpy (~0.8 s): only when this command runs, not when csc starts
-    from ...bounds.lower_bound import optimality_gap, p1_lower_bound
     from ...bounds.mean_square import mean_square_rate
+    from ...errors import InvalidArgumentError
 
     variant = variant_from_args(args)
     if args.certify:
         check_certify_arguments(args, "certify-")
+    check_seed("--seed", args.seed)
+    if args.gain_branch < 0:
+        raise InvalidArgumentError(f"--gain-branch must be an integer >= 0 (0: off), got "
+                                   f"{args.gain_branch}")
     sc = operating_point_scenario(args)
     prob = P1Problem.from_scenario(sc, variant=variant)
     res = solve_p1(prob, optimizer=args.optimizer, settings=sc.de, seed=args.seed,
@@ -78,13 +90,19 @@ def design(args: argparse.Namespace) -> dict:
     else:  # eps_c outside [0, 1] (P1e violated): no loss probability to analyse
         out["mean_square_rate"], out["stable"] = None, None
         out["stability_note"] = f"packet_loss = {res.packet_loss:g} is not a probability"
-    lb = p1_lower_bound(prob)
-    out["lower_bound"] = lb.value
-    out["lower_bound_status"] = lb.status
-    out["lower_bound_kind"] = lb.kind
-    out["gap"] = (optimality_gap(res.cost, lb) if res.feasible and res.cost > 0 else None)
-    if args.certify:
-        out["certificate"] = certificate(prob, res, args.cert_gap, args.cert_time_limit)
+    cert = (certificate(prob, res, args.cert_gap, args.cert_time_limit) if args.certify
+            else None)
+    bounds = compute_bounds(prob, res, args.gain_branch, cert)
+    source, best = tightest(bounds)  # every one is a lower bound on J*: so is the largest
+    out["lower_bound"] = best["value"] if best else None
+    out["lower_bound_source"] = source
+    out["lower_bound_status"] = best["status"] if best else "unknown"
+    out["lower_bound_kind"] = "bound"
+    out["gap"] = best["gap"] if best else None
+    if args.all_bounds:
+        out["bounds"] = bounds
+    if cert is not None:
+        out["certificate"] = cert
     return out
 
 
@@ -98,9 +116,11 @@ def run(args: argparse.Namespace) -> int:
     if not out["feasible"]:
         title += f": NO FEASIBLE DESIGN (violated: {out['violated']})"
     rows = [(k, v, units.get(k, "")) for k, v in out.items()
-            if k not in ("residuals", "certificate")]
+            if k not in ("residuals", "certificate", "bounds")]
     print_table(rows, title=title)
     print_residuals(out["residuals"])
+    for name, b in out.get("bounds", {}).items():
+        print(f"  bound {name}: {b['value']:.9g} ({b['status']}), gap {b['gap']}")
     if "certificate" in out:
         c = out["certificate"]
         print_table([(k, c[k], units.get(k, "")) for k in

@@ -61,9 +61,13 @@ def run(args: argparse.Namespace) -> int:
     from ...fleet import load_fleet, random_fleet, solve_fleet
 
     if args.random is not None:
-        if args.random <= 0:
-            raise ScenarioError(f"--random: the number of loops N must be >= 1, got "
-                                f"{args.random}")
+        from ...fleet.scenario import MAX_LOOPS
+
+        if not 1 <= args.random <= MAX_LOOPS:  # before anything is allocated
+            raise ScenarioError(f"--random: the number of loops N must be an integer in "
+                                f"[1, {MAX_LOOPS:,}], got {args.random:,}")
+        if isinstance(args.seed, bool) or args.seed < 0:
+            raise ScenarioError(f"--seed must be an integer >= 0, got {args.seed}")
         fleet = random_fleet(args.random, args.seed)
     else:
         fleet = load_fleet(args.fleet)

@@ -7,6 +7,8 @@ import argparse
 from ..common import (
     add_dask_arguments,
     add_scenario_arguments,
+    check_number,
+    check_output_dir,
     fast_requested,
     print_json,
     scenario_from_args,
@@ -24,11 +26,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "(CI; also when CSC_FAST=1); same code path")
     add_dask_arguments(p, "the sweeps")
     p.add_argument("--loss-threshold", type=float, default=0.5,
-                   help="contour level of the packet-loss maps (default 0.5)")
+                   help="contour level of the packet-loss maps, in (0, 1) (default 0.5)")
     p.add_argument("--rate-threshold", type=float, default=1.0,
-                   help="contour level of the mean-square-rate maps (default 1.0)")
+                   help="contour level of the mean-square-rate maps, in (0, 1000] "
+                   "(default 1.0)")
     p.add_argument("--gap-threshold", type=float, default=0.01,
-                   help="contour level of the certified-gap maps (default 0.01 = 1 %%)")
+                   help="contour level of the certified-gap maps, in (0, 1) (default 0.01 "
+                   "= 1 %%)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bars on stderr (default: when stderr is a terminal)")
     add_scenario_arguments(p)
@@ -38,13 +42,20 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from ...report import build_report
+    from ...sweep.runner import check_executor_choice
 
+    thresholds = {"packet_loss": check_number("--loss-threshold", args.loss_threshold, 0, 1,
+                                              high_open=True),
+                  "rate": check_number("--rate-threshold", args.rate_threshold, 0, 1e3),
+                  "gap": check_number("--gap-threshold", args.gap_threshold, 0, 1,
+                                      high_open=True)}
     sc = scenario_from_args(args)
+    check_executor_choice(args.workers, args.scheduler)
+    out_dir = check_output_dir("--out", args.out)  # before any work; last: it creates it
     progress = sys.stderr.isatty() if args.progress is None else args.progress
-    res = build_report(args.out, scenario=sc, fast=fast_requested(args), workers=args.workers,
+    res = build_report(out_dir, scenario=sc, fast=fast_requested(args), workers=args.workers,
                        scheduler=args.scheduler, progress=progress,
-                       thresholds={"packet_loss": args.loss_threshold,
-                                   "rate": args.rate_threshold, "gap": args.gap_threshold})
+                       thresholds=thresholds)
     info = {"report": str(res.path), "seconds": res.seconds,
             "summary": [{"text": h.text, "evidence": f"#{h.evidence}"} for h in res.headlines],
             "sections": [{"id": s.id, "available": s.available, "missing": s.missing,

@@ -8,7 +8,13 @@ import sys
 
 from ...experiments.outputs import write_outputs
 from ...experiments.run import FAST, ReproduceOptions, run_experiments
-from ..common import add_scenario_arguments, fast_requested, print_json, scenario_from_args
+from ..common import (
+    add_scenario_arguments,
+    check_output_dir,
+    fast_requested,
+    print_json,
+    scenario_from_args,
+)
 
 NAME = "reproduce"
 HELP = ("run Section IV's three experiments (P1 design, Monte Carlo, loss-aware baseline), "
@@ -49,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
     if args.seed is not None:
         changes["seed"] = args.seed
     opts = dataclasses.replace(opts, **changes)
+    check_output_dir("--out", args.out)  # before any work; it creates the folder
     rep = run_experiments(args.out, opts, base=sc, progress=not args.quiet)
     summary = write_outputs(rep, args.out, figures=not args.no_figures)
     if args.json:

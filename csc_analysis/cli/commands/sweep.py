@@ -10,6 +10,8 @@ from ...errors import ScenarioError
 from ..common import (
     add_dask_arguments,
     add_scenario_arguments,
+    check_number,
+    check_output_dir,
     print_json,
     print_table,
     scenario_from_args,
@@ -86,7 +88,15 @@ def build_grid(args: argparse.Namespace):
                                           else list(a.values)) for a in grid.axes}
     else:
         base = scenario_from_args(args)
-        axes = dict(parse_axis(a) for a in args.axis)
+        axes = {}
+        for text in args.axis:
+            name, values = parse_axis(text)
+            if name in axes:  # refused rather than merged: the order and the grid's
+                # monotone axis would have to be guessed, and a typo would pass silently
+                raise ScenarioError(f"--axis {name} is given twice ({text!r} after an "
+                                    f"earlier --axis {name}=...); give all its values in "
+                                    f"one --axis, e.g. {name}=v1,v2")
+            axes[name] = values
         opts = {}
     if args.chunk_size is not None:
         opts["chunk_size"] = args.chunk_size
@@ -97,6 +107,10 @@ def build_grid(args: argparse.Namespace):
     if args.mc_trials is not None:
         opts["monte_carlo_trials"] = args.mc_trials
     if args.gain_branch is not None:
+        if not opts.get("bounds", True) and args.gain_branch > 0:
+            raise ScenarioError(f"--gain-branch {args.gain_branch} tightens the lower bound, "
+                                f"which --no-bounds (or bounds = false) switches off; drop "
+                                f"one of them")
         opts["gain_branch_nodes"] = args.gain_branch
     if args.certify:
         opts["certify"] = True
@@ -107,7 +121,8 @@ def build_grid(args: argparse.Namespace):
             if not opts.get("certify", False):
                 raise ScenarioError(f"{flag} needs --certify (or certify = true in the "
                                     f"grid file)")
-            opts[key] = value
+            opts[key] = (check_number(flag, value, 0, 1, high_open=True) if key == "certify_gap"
+                         else check_number(flag, value, 0, np.inf, high_open=True, unit="s"))
     return make_grid(axes, base, opts)
 
 
@@ -132,8 +147,11 @@ def summary(run) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     from ...sweep import run_sweep
+    from ...sweep.runner import check_executor_choice
 
     grid = build_grid(args)
+    check_executor_choice(args.workers, args.scheduler)
+    check_output_dir("--out", args.out)  # last: it creates the folder
     result = run_sweep(grid, args.out, workers=args.workers, scheduler=args.scheduler,
                        progress=args.progress)
     out = summary(result)
