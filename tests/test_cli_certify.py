@@ -57,6 +57,8 @@ def test_certify_infeasible_point(capsys):
     out = json.loads(text)
     assert rc == 0 and out["status"] == "infeasible"
     assert out["gain"] is None and out["verified"] is False and out["de_cost"] is None
+    # no bracket, so no gap (issue 21 item 14: it said 0.0)
+    assert out["lower_bound"] is None and out["upper_bound"] is None and out["gap"] is None
 
 
 def test_certify_table_output(capsys):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from csc_analysis.cli import main
 from csc_analysis.model.design import CONSTRAINTS, P1Problem, evaluate_design
@@ -47,15 +48,39 @@ def test_design_json_keys_and_consistency(capsys, table2):
     assert d["stable"] == (d["mean_square_rate"] < 1)
 
 
+#: J* at Table II, certified by SCIP (README: the DE design's J = 2.256e6 is within 4.6e-5
+#: of it; csc certify --gap 1e-4): every valid lower bound is at most its upper end
+J_STAR_TABLE2 = (2.2559985e6, 2.2561024e6)
+
+
 def test_design_lower_bound_and_gap(capsys):
-    # a feasible design (improved DE at Table II): LB <= J, gap = (J - LB) / J in [0, 1)
-    rc, out, _ = _run(capsys, "--json", "--set", "de.max_generations=60", "--seed", "1")
+    # a feasible design (improved DE at Table II): the tightest bound computed is reported
+    # and named (issue 21 item 5: the gain-branch bound by default, not the free-input one)
+    rc, out, _ = _run(capsys, "--json", "--all-bounds", "--set", "de.max_generations=60",
+                      "--seed", "1")
     assert rc == 0
     d = json.loads(out)
-    assert d["feasible"] is True and d["lower_bound_status"] == "optimal"
-    assert 0.0 < d["lower_bound"] <= d["cost"]
+    assert d["feasible"] is True
+    b = d["bounds"]
+    assert set(b) == {"free_input", "gain_branch"}
+    assert d["lower_bound_source"] == "gain_branch"
+    assert d["lower_bound"] == max(v["value"] for v in b.values())
+    assert d["lower_bound_status"] == b["gain_branch"]["status"]
+    # both are lower bounds on the certified J*, the McCormick one within 5 % of it, the
+    # free-input one 20-25 % below (README: 22.8 %)
+    for v in b.values():
+        assert 0.0 < v["value"] <= J_STAR_TABLE2[1]
+        assert v["gap"] == pytest.approx((d["cost"] - v["value"]) / d["cost"], rel=1e-12)
+    assert b["gain_branch"]["value"] >= 0.95 * J_STAR_TABLE2[0]
+    assert 0.75 * J_STAR_TABLE2[0] <= b["free_input"]["value"] <= 0.8 * J_STAR_TABLE2[1]
     assert np.isclose(d["gap"], (d["cost"] - d["lower_bound"]) / d["cost"], rtol=1e-12)
-    assert 0.0 <= d["gap"] < 1.0
+    assert 0.0 <= d["gap"] < 0.05
+    # without the gain branch the free-input bound is the tightest computed
+    rc, out, _ = _run(capsys, "--json", "--gain-branch", "0", "--set",
+                      "de.max_generations=60", "--seed", "1")
+    d0 = json.loads(out)
+    assert d0["lower_bound_source"] == "free_input" and "bounds" not in d0
+    assert d0["lower_bound"] == pytest.approx(b["free_input"]["value"], rel=1e-9)
 
 
 def test_design_infeasible_has_no_gap(capsys):
@@ -118,8 +143,11 @@ def test_design_certify_adds_the_bracket(capsys):
     assert CERT_KEYS <= set(cert)
     assert cert["de_cost"] == out["cost"]
     assert cert["lower_bound"] <= out["cost"] and cert["status"] == "optimal"
-    # the certified bound is at least as tight as the convex one
-    assert cert["lower_bound"] >= out["lower_bound"]
+    # the certified bound is the tightest computed, and reported as such (issue 21 item 5)
+    assert out["lower_bound_source"] == "certified"
+    assert out["lower_bound"] == cert["lower_bound"]
+    assert out["gap"] == pytest.approx(cert["de_gap"], rel=1e-12)
+    assert out["gap"] <= 1e-4
 
 
 def test_design_certify_bad_gap_exit_2(capsys):

@@ -338,20 +338,20 @@ def make_grid(axes: dict[str, Any], base: Scenario | None = None,
                                 f"not {{scale = ...}}")
         if not scale and isinstance(current, str | bool):
             raise ScenarioError(f"{name!r} is not a numeric field and cannot be swept")
-        axis = Axis(name, values, scale)
-        for v in values:  # each value once, against the base: errors name the field
-            try:
-                base.with_overrides({name: axis.override(base, v)})
-            except InvalidArgumentError as exc:
-                raise ScenarioError(f"grid axis {name!r}, value {v!r}: {exc}") from exc
-        out.append(axis)
+        out.append(Axis(name, values, scale))
     names = [a.name for a in out]
     if len(set(names)) != len(names):
         raise ScenarioError(f"an axis is named twice: {names}")
     n_points = int(np.prod([len(a.values) for a in out], dtype=float)) if out else 1
-    if n_points > MAX_POINTS:
+    if n_points > MAX_POINTS:  # before the values are validated one by one
         raise ScenarioError(f"the grid must have at most {MAX_POINTS:,} points, got "
                             f"{n_points:,} ({' x '.join(str(len(a.values)) for a in out)})")
+    for axis in out:
+        for v in axis.values:  # each value once, against the base: errors name the field
+            try:
+                base.with_overrides({axis.name: axis.override(base, v)})
+            except InvalidArgumentError as exc:
+                raise ScenarioError(f"grid axis {axis.name!r}, value {v!r}: {exc}") from exc
     _check_corners(base, out)
     return Grid(base, tuple(out), options)
 
