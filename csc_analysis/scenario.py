@@ -36,9 +36,10 @@ from .validation import (
     check_vector,
 )
 
-#: largest quantization resolution r [bits]: 2^r cells of the box; a float64 (53-bit
-#: mantissa) cannot resolve finer cells, and 2.0**r overflows beyond 1023
-MAX_BITS = 52
+#: largest quantization resolution r [bits]: the quantization error power E_0 =
+#: span^2 / (12 4^r) (varianceE0) needs 4^r, finite in float64 up to r = 511 (2.0**r of the
+#: quantizer overflows beyond 1023)
+MAX_BITS = 511
 #: SNR range [dB] of a link: beyond it the linear SNR and Theorem 1's forms leave float64's
 #: accurate range (10^(SNR/10) overflows at about 3,080 dB)
 SNR_DB_RANGE = (-100.0, 200.0)
@@ -163,9 +164,8 @@ class Sensing:
         big = isinstance(self.bits, int | np.integer) and not isinstance(self.bits, bool) \
             and self.bits > MAX_BITS  # (a huge int is shown as given, not as a float)
         if big or check_positive_int("sensing.bits", self.bits) > MAX_BITS:
-            raise ScenarioError(f"sensing.bits must be an integer in [1, {MAX_BITS}] (2^r "
-                                f"quantizer cells; float64 cannot resolve finer ones), got "
-                                f"{self.bits!r}")
+            raise ScenarioError(f"sensing.bits must be an integer in [1, {MAX_BITS}] (E_0 "
+                                f"needs 4^r, beyond float64 above), got {self.bits!r}")
         object.__setattr__(self, "bits", check_positive_int("sensing.bits", self.bits))
         if self.bits_per not in ("sample", "component"):
             raise ScenarioError(

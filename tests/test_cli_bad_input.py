@@ -64,11 +64,11 @@ CASES = [
     _case(["certify", "--d-max", "100", "--json"], "--d-max 100", "network.d_max_s",
           "(0, 63.8] s"),
     _case(["certify", "--d-max", "1000", "--json"], "--d-max 1000", "(0, 63.8] s"),
-    _case(["certify", "--r", "1024", "--json"], "--r 1024", "[1, 52]"),
-    _case(["certify", "--r", "99999999999999999999"], "--r", "[1, 52]",
+    _case(["certify", "--r", "1024", "--json"], "--r 1024", "[1, 511]"),
+    _case(["certify", "--r", "99999999999999999999"], "--r", "[1, 511]",
           "99999999999999999999"),
     _case(["sweep", "--axis", "sensing.bits=1024", "--out", "{d}/s3"], "sensing.bits",
-          "[1, 52]", "1024"),
+          "[1, 511]", "1024"),
     _case(["sweep", "--axis", "control.rho=0.9:0.99:100000000000", "--out", "{d}/s4"],
           "control.rho", "[1, 1,000,000]", "100,000,000,000"),
     _case(["sweep", "--axis", "control.rho=0.9:0.99:1000", "--axis",
@@ -143,30 +143,50 @@ def test_overflow_or_memory_error_is_one_line(monkeypatch, capsys):
         assert type(exc).__name__ in out.err
 
 
-@pytest.mark.timeout(60)
-def test_c_level_output_never_reaches_stdout(tmp_path):
-    """Item 10: a C library printing on file descriptor 1 (printf, buffered) and a raw
-    write to fd 1 during a command go to stderr; stdout is exactly the JSON."""
-    script = tmp_path / "noisy.py"
-    script.write_text(
-        "import ctypes, os, sys\n"
-        "from csc_analysis.cli import main\n"
-        "from csc_analysis.cli.commands import evaluate\n"
-        "real = evaluate.evaluate\n"
-        "def noisy(args):\n"
-        "    ctypes.CDLL(None).printf(b'ERROR: could not determine problem status.\\n')\n"
-        "    os.write(1, b'raw fd 1 write\\n')\n"
-        "    return real(args)\n"
-        "evaluate.evaluate = noisy\n"
-        "sys.exit(main(['evaluate', '--json']))\n")
-    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
-                          timeout=50, cwd=ROOT, env={"PYTHONPATH": str(ROOT),
-                                                     "PATH": "/usr/bin:/bin"})
+def _noisy_evaluate(monkeypatch):
+    """``csc evaluate`` made to print as a C solver does: printf (C stdio, buffered) and a
+    raw write to file descriptor 1."""
+    import ctypes
+    import os
+
+    from csc_analysis.cli.commands import evaluate
+
+    real = evaluate.evaluate
+
+    def noisy(args):
+        ctypes.CDLL(None).printf(b"ERROR: could not determine problem status.\n")
+        os.write(1, b"raw fd 1 write\n")
+        return real(args)
+
+    monkeypatch.setattr(evaluate, "evaluate", noisy)
+
+
+def test_c_level_output_never_reaches_stdout(monkeypatch, capfd):
+    """Item 10: C-level prints on file descriptor 1 during a command go to stderr; stdout
+    is exactly the JSON (in-process, captured at the file-descriptor level)."""
+    _noisy_evaluate(monkeypatch)
+    assert main(["evaluate", "--json"]) == 0
+    out, err = capfd.readouterr()
+    assert json.loads(out)["variant"] == "derived"  # nothing but the JSON
+    assert "could not determine problem status" in err and "raw fd 1 write" in err
+
+
+@pytest.mark.timeout(30)
+def test_stdout_guard_in_a_real_process(tmp_path):
+    """The same where Python's sys.stdout is the process's descriptor 1 (a console run):
+    a subprocess with nothing but the guard, so that it costs no package import."""
+    script = ("import ctypes, os, sys\n"
+              "from csc_analysis.fdio import stdout_for_python_only\n"
+              "with stdout_for_python_only():\n"
+              "    ctypes.CDLL(None).printf(b'C noise\\n')\n"
+              "    os.write(1, b'fd noise\\n')\n"
+              "    print('{\"ok\": true}')\n"
+              "print('after')\n")
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=25, cwd=ROOT, env={"PYTHONPATH": str(ROOT)})
     assert proc.returncode == 0, proc.stderr
-    data = json.loads(proc.stdout)  # nothing but the JSON
-    assert data["variant"] == "derived"
-    assert "could not determine problem status" in proc.stderr
-    assert "raw fd 1 write" in proc.stderr
+    assert proc.stdout == '{"ok": true}\nafter\n'
+    assert "C noise" in proc.stderr and "fd noise" in proc.stderr
 
 
 def test_quiet_c_output_silences_and_restores(capfd):
