@@ -74,7 +74,7 @@ CASES = [
     _case(["sweep", "--axis", "control.rho=0.9:0.99:1000", "--axis",
            "network.d_max_s=0.05:0.1:1000", "--axis", "sensing.bits=4,5,6", "--out",
            "{d}/s5"], "at most 1,000,000 points", "3,000,000"),
-    _case(["fleet", "--random", "100000000000"], "--random", "[1, 1,000,000]",
+    _case(["fleet", "--random", "100000000000"], "--random", "[1, 500,000]",
           "100,000,000,000"),
     _case(["report", "--out", "{d}/plain_file"], "--out", "plain_file", "not a directory"),
     _case(["report", "--out", "{d}/plain_file/sub"], "--out", "cannot be created"),

@@ -89,10 +89,11 @@ def transfer_gain(gain, eps_from: float, eps_to: float) -> np.ndarray:
     ``K (1 - eps_from) / (1 - eps_to)``.
 
     For ``eps_to <= eps_from`` the result is no larger entrywise (it stays in the gain box),
-    costs no more and still meets Theorem 4 (module docstring, step 2).
+    costs no more and still meets Theorem 4 (module docstring, step 2). At ``eps_to = 1``
+    (tiny D_c,max: every command late) no gain acts, and the gain is returned unchanged.
     """
-    if eps_to == eps_from or eps_to >= 1.0:  # at eps = 1 every command is lost: L = 0 for
-        return np.asarray(gain, dtype=float).copy()  # any gain, all are equivalent
+    if eps_to >= 1.0:  # every command lost: L = 0 for any gain, all are equivalent
+        return np.asarray(gain, dtype=float).copy()
     return np.asarray(gain, dtype=float) * ((1.0 - eps_from) / (1.0 - eps_to))
 
 

@@ -44,8 +44,9 @@ from ..scenario import MAX_BANDWIDTH_HZ, SNR_DB_RANGE, Scenario, load, preset, r
 from ..validation import check_nonnegative_int, check_positive, check_positive_int
 
 _PATH_LOSS_KEYS = ("exponent", "reference_distance_m", "uplink_snr_db", "downlink_snr_db")
-#: the most loops a fleet may have (checked before any per-loop array is allocated)
-MAX_LOOPS = 1_000_000
+#: the most loops a fleet may have (checked before any per-loop array is allocated); a
+#: random fleet of this many has W_0 = 7.5e11 Hz, within the scenario's MAX_BANDWIDTH_HZ
+MAX_LOOPS = 500_000
 
 
 def check_total_bandwidth(value) -> float:
@@ -269,8 +270,10 @@ def fleet_from_dict(data: dict[str, Any], base_dir: str | Path = ".") -> Fleet:
             except (TypeError, ValueError) as exc:
                 raise ScenarioError(f"loop {nm!r}: distance_m must be a number > 0 m, "
                                     f"got {d!r}") from exc
+            if not d > 0:
+                raise ScenarioError(f"loop {nm!r}: distance_m must be > 0 m, got {d!r}")
             d_lo, d_hi = pl.distance_range()
-            if not d_lo <= d <= d_hi:  # NaN fails too
+            if not d_lo <= d <= d_hi:
                 raise ScenarioError(f"loop {nm!r}: distance_m must lie in [{d_lo:.4g}, "
                                     f"{d_hi:.4g}] m (SNRs within {SNR_DB_RANGE[0]:g} to "
                                     f"{SNR_DB_RANGE[1]:g} dB under [fleet.path_loss]), got "
