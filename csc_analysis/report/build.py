@@ -152,12 +152,13 @@ def build_report(out: str | Path, *, scenario: Scenario | None = None, fast: boo
         :data:`DEFAULT_EXTRA_SECTIONS`: the certification of P1's global optimum and the
         fleet allocation.
     """
-    from ..validation import check_positive
+    from ..validation import check_in_range
 
     t0 = time.perf_counter()
     th = {"packet_loss": 0.5, "rate": 1.0, "gap": 0.01} | (thresholds or {})
-    for key, value in th.items():  # before anything is written
-        check_positive(f"{key} threshold", value)
+    for key, value in th.items():  # before anything is written: a loss and a gap are in
+        check_in_range(f"{key} threshold", value, 0.0, 1e3 if key == "rate" else 1.0,
+                       low_open=True, high_open=key != "rate")  # (0, 1), a rate in (0, 1e3]
     out = Path(out)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     sc = scenario if scenario is not None else preset("table2")
