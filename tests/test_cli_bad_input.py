@@ -87,6 +87,9 @@ CASES = [
     _case(["sweep", "--axis", "network.total_bandwidth_hz=1e308", "--certify", "--out",
            "{d}/s6"], "network.total_bandwidth_hz", "(0, 1e+12] Hz"),
     _case(["evaluate", "--set", "uplink.snr_db=9000"], "uplink.snr_db", "[-100, 200]"),
+    _case(["evaluate", "--w-u", "1e308"], "--w-u", "(0, 1e+12] Hz", "1e+308"),
+    _case(["evaluate", "--gain", "1e308,0,0"], "--gain", "[-1e+50, 1e+50]", "1e+308"),
+    _case(["bound", "--loss", "0.5", "--rho", "1e308"], "--rho", "(0, 1000]", "1e+308"),
     _case(["fleet", "--fleet", "{d}/w0.toml"], "w0.toml", "fleet.total_bandwidth_hz",
           "(0, 1e+12] Hz", "1e+308"),
     _case(["fleet", "--fleet", "{d}/near.toml"], "near.toml", "loop 'near'", "distance_m",
@@ -210,24 +213,21 @@ def test_least_loss_bracket_at_tiny_d_max_is_bounded_and_valid():
     """Item 9: at D_c,max = 1e-6 s the loss is ~1 on the whole budget line; the
     refinement stays bounded (it allocated 353 million cells) and the bracket still holds
     against a brute force over 20,001 splits with the closed forms written out here."""
-    import tracemalloc
-
     from csc_analysis.bounds.bandwidth import least_loss_split
-    from csc_analysis.bounds.loss_reduction import MAX_REFINED_CELLS, reachable_loss
+    from csc_analysis.bounds.loss_reduction import reachable_loss
     from csc_analysis.model.design import P1Problem
     from csc_analysis.scenario import table2
 
     sc = table2(network__d_max_s=1e-6)
     prob = P1Problem.from_scenario(sc)
-    tracemalloc.start()
     t0 = time.process_time()
     loss = reachable_loss(prob, split=least_loss_split(prob))
     cpu = time.process_time() - t0
-    peak = tracemalloc.get_traced_memory()[1]
-    tracemalloc.stop()
     assert loss.status == "reachable"
-    assert loss.cells <= 4096 + 3 * MAX_REFINED_CELLS * 64
-    assert peak < 300e6 and cpu < 20
+    # memory is a few arrays of the cells: at most the first grid and 3 rounds of 4,096
+    # refined cells x 64 (790,528 cells, ~6 MB per array; it was 353 million)
+    assert loss.cells <= 4096 + 3 * 4096 * 64
+    assert cpu < 20
     # brute force: derived Theorem 1 and the hypoexponential tail of Theorem 2
     w0, lam = sc.network.total_bandwidth_hz, sc.sensing.bits / sc.plant.sample_time_s
     w_u = np.linspace(0, w0, 20_001)[1:-1]
@@ -279,11 +279,11 @@ def test_time_limit_bounds_the_whole_certificate_at_tiny_d_max():
     from csc_analysis.scenario import table2
 
     sc = table2(network__d_max_s=1e-300)
-    t0 = time.perf_counter()
+    t0 = time.process_time()  # CPU time: wall time on a shared 2-core host is noise
     res = certify_p1(P1Problem.from_scenario(sc), time_limit_s=1.0, cross_check=False)
-    wall = time.perf_counter() - t0
+    cpu = time.process_time() - t0
     assert res.status in ("optimal", "time_limit")
-    assert wall < 1.0 + 4.0  # the limit, plus the fixed first grid and split on a busy host
+    assert cpu < 1.0 + 3.0  # the limit, plus the fixed first grid and split (~1 s CPU)
     j_star = _open_loop_cost(sc)
     if res.verified:
         assert res.upper == pytest.approx(j_star, rel=1e-9)

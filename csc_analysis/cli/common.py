@@ -129,12 +129,17 @@ def parse_gain(text: str) -> list[float]:
                                          f"'0.1,0.2,0.01', got {text!r}") from exc
 
 
+MAX_GAIN = 1e50  # |K_ij| accepted by --gain
+
+
 def gain_matrix(values: list[float], sc: Scenario) -> np.ndarray:
     """The ``--gain`` entries as K of shape (m, n) for the scenario's plant (row-major)."""
     m, n = sc.plant.n_inputs, sc.n_states
     if len(values) != m * n:
         raise DimensionError(f"--gain: expected m*n = {m * n} entries for this plant but "
                              f"found {len(values)}")
+    for v in values:  # beyond, the cost's and F_e's squares of K x leave float64
+        check_number("--gain entries", v, -MAX_GAIN, MAX_GAIN, low_open=False)
     return np.array(values, dtype=float).reshape(m, n)
 
 

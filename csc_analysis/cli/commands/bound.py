@@ -5,9 +5,10 @@ from __future__ import annotations
 import argparse
 
 from ...model.design import P1Problem
-from ...validation import check_positive, check_probability, check_tolerance
+from ...validation import check_probability, check_tolerance
 from ..common import (
     add_scenario_arguments,
+    check_number,
     gain_matrix,
     parse_gain,
     print_json,
@@ -47,7 +48,7 @@ def bound(args: argparse.Namespace) -> dict:
            br.certificate_verified, "status": br.status, "lower_source": br.lower_source,
            "kind": br.kind, "reason": br.reason}
     if args.rho is not None:
-        ml = max_tolerable_loss(a_t, b_t, float(check_positive("--rho", args.rho)), tol=tol)
+        ml = max_tolerable_loss(a_t, b_t, check_number("--rho", args.rho, 0, 1e3), tol=tol)
         out.update({"rho": ml.rho, "max_loss": ml.loss, "max_loss_interval":
                     list(ml.loss_interval), "max_loss_status": ml.status,
                     "max_loss_certificate_verified": ml.certificate_verified,

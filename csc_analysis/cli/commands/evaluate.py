@@ -8,10 +8,12 @@ import numpy as np
 
 from ...model import convergence, links, queues, sensing
 from ...model.design import P1Problem, evaluate_design
+from ...scenario import MAX_BANDWIDTH_HZ
 from ..common import (
     add_operating_point_arguments,
     add_scenario_arguments,
     add_variant_argument,
+    check_number,
     gain_matrix,
     operating_point_scenario,
     parse_gain,
@@ -44,6 +46,8 @@ def evaluate(args: argparse.Namespace) -> dict:
     w0 = sc.network.total_bandwidth_hz
     w_u = args.w_u if args.w_u is not None else 2 * w0 / 3
     w_d = args.w_d if args.w_d is not None else w0 / 3
+    for flag, w in (("--w-u", w_u), ("--w-d", w_d)):  # the scenario's range of W_0
+        check_number(flag, w, 0, MAX_BANDWIDTH_HZ, unit="Hz")
     up, down = sc.uplink.params, sc.downlink.params
     c_u = float(links.effective_capacity(w_u, up, v))
     c_d = float(links.effective_capacity(w_d, down, v))
