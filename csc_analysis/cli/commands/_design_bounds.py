@@ -34,6 +34,7 @@ def compute_bounds(prob, res, gain_branch_boxes: int, certificate: dict | None) 
     A bound whose solver gave nothing (status unknown/error, NaN) is left out."""
     from ...bounds.gain_branch import UNKNOWN, gain_relaxation_bound
     from ...bounds.lower_bound import p1_lower_bound
+    from ...errors import InvalidArgumentError
 
     cost, feasible = float(res.cost), bool(res.feasible)
     out: dict[str, dict] = {}
@@ -43,9 +44,12 @@ def compute_bounds(prob, res, gain_branch_boxes: int, certificate: dict | None) 
         out["free_input"] = _entry(lb.value, lb.status, time.perf_counter() - t0, cost,
                                    feasible)
     if gain_branch_boxes > 0:
-        gb = gain_relaxation_bound(prob, upper=cost if feasible else None,
-                                   max_nodes=gain_branch_boxes)
-        if gb.status != UNKNOWN and not np.isnan(gb.value):
+        try:
+            gb = gain_relaxation_bound(prob, upper=cost if feasible else None,
+                                       max_nodes=gain_branch_boxes)
+        except InvalidArgumentError:  # the printed variant where its Theorem 2 is 0/0:
+            gb = None                 # no bound from this relaxation, the others stand
+        if gb is not None and gb.status != UNKNOWN and not np.isnan(gb.value):
             out["gain_branch"] = _entry(gb.value, gb.status, gb.seconds, cost, feasible,
                                         boxes=gb.nodes)
     if certificate is not None:
