@@ -51,7 +51,7 @@ def test_bound_table_and_errors(capsys):
 
 def test_bad_rho(capsys):
     assert main(["bound", "--loss", "0.2", "--rho", "-1"]) == 2
-    assert "--rho must be > 0" in capsys.readouterr().err
+    assert "--rho must lie in (0, 1000], got -1.0" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("tol", ["3", "1e308", "1", "0", "-1", "nan", "inf"])
