@@ -46,8 +46,6 @@ terminal cost) enters as in :func:`evaluate_designs`.
 from __future__ import annotations
 
 import contextlib
-import os
-import sys
 import time
 from dataclasses import dataclass, field
 
@@ -282,8 +280,10 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
     ----------
     problem : a :class:`~csc_analysis.model.design.P1Problem`.
     gap : relative gap ``(upper - lower) / upper`` to reach, in (0, 1).
-    time_limit_s : limit of SCIP's branch and bound [s], > 0 (the bandwidth preprocessing,
-        about 0.3 s, and the verification come on top).
+    time_limit_s : limit of the whole certificate [s], finite and > 0: the bandwidth
+        preprocessing's refinement stops at half of it, SCIP gets what is left, and the
+        convex cross-check is skipped once it is spent. Only the fixed parts (the first
+        budget-line grid and split, about 0.3 s, and the verification) can overrun it.
     warm_start : a feasible design's gain K (m, n) or an object with a ``gain`` attribute
         (e.g. :class:`~csc_analysis.optimize.p1.DEResult`); it is verified like any other
         candidate and bounds the result from above.
@@ -312,7 +312,8 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
     except ImportError as exc:
         return _result(ERROR, prob, t0, tol, None, solver="unavailable", solver_status="",
                        reason=f"PySCIPOpt is not installed ({exc})")
-    loss = reachable_loss(prob)
+    deadline = t0 + time_limit_s
+    loss = reachable_loss(prob, deadline=t0 + 0.5 * time_limit_s)
     if loss.status == UNREACHABLE:
         return _result(INFEASIBLE, prob, t0, tol, loss, lower=np.inf, solver=solver,
                        solver_status="not run", reason=f"no feasible bandwidth split: "
@@ -335,7 +336,7 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
     # -- SCIP on V(eps_lower): without the mean-square block first (a relaxation of the
     #    variants that have it); the block only where that relaxation's designs miss it
     stages = [False, True] if uses_mean_square(prob.stability) else [False]
-    lower, st, nodes, deadline = -np.inf, "not run", 0, t0 + time_limit_s
+    lower, st, nodes = -np.inf, "not run", 0
     for with_block in stages:
         remaining = deadline - time.perf_counter()
         if with_block and (remaining <= 0 or _bracket_gap(best, lower) <= gap):
@@ -373,11 +374,14 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
                        solver_status=st, nodes=nodes, design=best, checks=checks,
                        reason="the dual bound exceeds a verified design's cost: the solver's "
                        "bound is not trusted")
-    if cross_check:
+    if cross_check and time.perf_counter() < deadline:
         checks.update(_convex_check(prob, lower))
+    elif cross_check:
+        checks["convex_check"] = "skipped: the time limit was spent"
     rel = _bracket_gap(best, lower)
-    if rel <= gap and best is not None:
-        status, why = OPTIMAL, ""
+    if best is not None and rel <= gap:  # the verified bracket decides, whatever SCIP says
+        status, why = OPTIMAL, ("" if st != "timelimit" else "the verified bracket met the "
+                                "gap when SCIP's time limit struck")
     elif st == "timelimit" or time.perf_counter() >= deadline:
         status, why = TIME_LIMIT, f"time limit of {time_limit_s:g} s reached"
     elif best is None:
@@ -448,7 +452,7 @@ def _scip_stage(prob: P1Problem, loss: ReachableLoss, formulation: Formulation,
     if best is not None:
         _add_start(mdl, sm, prob, transfer_gain(best[0], best[2], loss.eps_lower))
     try:
-        with _quiet_stderr():  # SoPlex prints tolerance notes on fd 2 despite hideOutput
+        with _quiet_stderr():  # SoPlex prints on fds 1 and 2 despite hideOutput
             mdl.optimize()
     except Exception as exc:  # a crashing solver yields no bound
         return _Stage("crashed", -np.inf, 0, [], feastol, True,
@@ -474,21 +478,12 @@ def _scip_stage(prob: P1Problem, loss: ReachableLoss, formulation: Formulation,
 
 @contextlib.contextmanager
 def _quiet_stderr():
-    """Send the C-level stderr (file descriptor 2) to /dev/null for the duration."""
-    try:
-        fd = sys.stderr.fileno()
-    except (AttributeError, OSError, ValueError):  # no real stderr (e.g. captured)
+    """Send the C-level stdout and stderr (file descriptors 1 and 2) to /dev/null for the
+    duration (C stdio buffers flushed before they are restored)."""
+    from ..fdio import quiet_c_output
+
+    with quiet_c_output():
         yield
-        return
-    sys.stderr.flush()
-    saved = os.dup(fd)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), fd)
-            yield
-    finally:
-        os.dup2(saved, fd)
-        os.close(saved)
 
 
 def _warm_loss(warm_eps, loss: ReachableLoss) -> float:
@@ -526,7 +521,7 @@ def _result(status, prob, t0, tol, loss, *, lower=-np.inf, upper=np.inf, solver=
         gain, upper, eps = design[0], float(design[1]), float(design[2])
         w_u, w_d = float(loss.w_u), float(loss.w_d)
     rel = ((upper - lower) / upper if np.isfinite(upper) and upper > 0 and np.isfinite(lower)
-           else (0.0 if status == INFEASIBLE else np.inf))
+           and lower <= upper else (np.nan if status in (INFEASIBLE, ERROR) else np.inf))
     ms_rate = None
     if design is not None:
         ms_rate = float(mean_square_rates(prob.a_tilde, prob.b_tilde, gain,
