@@ -92,9 +92,11 @@ def transfer_gain(gain, eps_from: float, eps_to: float) -> np.ndarray:
     costs no more and still meets Theorem 4 (module docstring, step 2). At ``eps_to = 1``
     (tiny D_c,max: every command late) no gain acts, and the gain is returned unchanged.
     """
-    if eps_to >= 1.0:  # every command lost: L = 0 for any gain, all are equivalent
-        return np.asarray(gain, dtype=float).copy()
-    return np.asarray(gain, dtype=float) * ((1.0 - eps_from) / (1.0 - eps_to))
+    e_from = np.asarray(eps_from, dtype=float)
+    e_to = np.asarray(eps_to, dtype=float)
+    lost = e_to >= 1.0  # every command lost: L = 0 for any gain, all are equivalent
+    factor = np.where(lost, 1.0, (1.0 - e_from) / np.where(lost, 1.0, 1.0 - e_to))
+    return np.asarray(gain, dtype=float) * factor
 
 
 def _rates(prob: P1Problem, link: LinkParams, w) -> tuple[np.ndarray, np.ndarray]:
