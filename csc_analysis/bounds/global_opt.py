@@ -164,13 +164,16 @@ def verify_design(prob: P1Problem, gain, w_u: float, w_d: float, anchors=(),
         if not (ea.feasible[0, 0] and _in_box(prob, a)):
             continue
         lo, hi = 0.0, 1.0  # lo: feasible fraction towards k
-        for _ in range(iterations):
-            mid = 0.5 * (lo + hi)
-            e = _evaluate(prob, a + mid * (k - a), w_u, w_d)
-            if e.feasible[0, 0]:
-                lo = mid
+        # bisection, 31 fractions per batched evaluation: each round divides the bracket
+        # by 32 (as 5 halvings), so ceil(iterations / 5) rounds match ``iterations`` halvings
+        for _ in range(-(-iterations // 5)):
+            fr = lo + (hi - lo) * np.arange(1, 32) / 32.0
+            e = _evaluate(prob, a[None] + fr[:, None, None] * (k - a)[None], w_u, w_d)
+            bad = np.flatnonzero(~e.feasible[0])
+            if bad.size:
+                lo, hi = (float(fr[bad[0] - 1]) if bad[0] > 0 else lo), float(fr[bad[0]])
             else:
-                hi = mid
+                lo = float(fr[-1])
         kk = a + lo * (k - a)
         e = _evaluate(prob, kk, w_u, w_d)
         if e.feasible[0, 0] and _in_box(prob, kk):
@@ -187,7 +190,8 @@ def _check_args(gap, time_limit_s):
 
 def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 60.0,
                warm_start=None, instance: int = 0, cross_check: bool = True,
-               formulation: Formulation = DEFAULT_FORMULATION) -> CertifyResult:
+               formulation: Formulation = DEFAULT_FORMULATION,
+               loss: ReachableLoss | None = None, solver: str = "scip") -> CertifyResult:
     """Bracket the global optimum of P1 for one instance (module docstring).
 
     Parameters
@@ -203,6 +207,10 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
     cross_check : compare ``lower`` with the convex bound of
         :func:`~csc_analysis.bounds.lower_bound.p1_lower_bound` (``checks``).
     formulation : which formulation tricks to use (benchmarks).
+    loss : :func:`~.loss_reduction.reachable_loss` of this instance, when the caller has
+        it (it does not depend on rho: :mod:`.grid_certify` shares it along a line of rho).
+    solver : ``"scip"`` (default), ``"gurobi"`` or ``"both"`` (:mod:`.global_gurobi`:
+        the same reduced model on Gurobi; ``both`` requires the two brackets to overlap).
 
     Raises
     ------
@@ -213,6 +221,11 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
     gap, time_limit_s = _check_args(gap, time_limit_s)
     if not isinstance(problem, P1Problem):
         raise InvalidArgumentError(f"problem must be a P1Problem, got {type(problem).__name__}")
+    if solver != "scip":
+        from .global_gurobi import certify_other
+        return certify_other(solver, problem, gap=gap, time_limit_s=time_limit_s,
+                             warm_start=warm_start, instance=instance, cross_check=cross_check,
+                             loss=loss)
     prob = problem.instance(instance) if problem.n_instances > 1 else problem
     t0 = time.perf_counter()
     tol = {"gap": gap, "solver_gap": gap / 2, "lower_margin": LOWER_MARGIN,
@@ -224,7 +237,7 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
     except ImportError as exc:
         return _result(ERROR, prob, t0, tol, None, solver="unavailable", solver_status="",
                        reason=f"PySCIPOpt is not installed ({exc})")
-    loss = reachable_loss(prob)
+    loss = reachable_loss(prob) if loss is None else loss
     if loss.status == UNREACHABLE:
         return _result(INFEASIBLE, prob, t0, tol, loss, lower=np.inf, solver=solver,
                        solver_status="not run", reason=f"no feasible bandwidth split: "
