@@ -75,6 +75,8 @@ SOURCES: tuple[str, ...] = (DIRECT, PROPAGATED, ANALYTIC)
 
 #: same relative margin as certify_p1's floor test
 _FLOOR_MARGIN = 1e-12
+#: solver="auto": Gurobi's time limit before SCIP takes over [s]
+AUTO_FIRST_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -253,7 +255,8 @@ def certify_grid(problem: P1Problem, *, gap: float = 1e-3, time_limit_s: float =
         ``w_d`` (e.g. a DE result); each is re-evaluated at every point of its line.
     lower_bounds : None or one valid lower bound on J* per instance (NaN: none), e.g. the
         sweep's convex or gain-branch bound.
-    solver : passed to :func:`~.global_opt.certify_p1` (``"scip"``, ``"gurobi"``, ``"both"``).
+    solver : passed to :func:`~.global_opt.certify_p1` (``"scip"``, ``"gurobi"``,
+        ``"both"``), or ``"auto"`` (:func:`_certify_point`: Gurobi first where installed).
     propagate : False certifies every point directly (the reference the tests and the
         benchmark compare with); the least loss is still shared.
     progress : None or a callable ``f(done_points)`` called after each line.
@@ -342,8 +345,7 @@ def _certify_line(prob: P1Problem, gap: float, time_limit_s: float, designs, hin
         if j >= 0 and np.isfinite(up):
             d = line.candidates[j]
             warm = SimpleNamespace(gain=d.gain, packet_loss=float(line.eps[i, j]))
-        res = certify_p1(prob, gap=gap, time_limit_s=time_limit_s, warm_start=warm,
-                         instance=i, cross_check=False, loss=loss, solver=solver)
+        res = _certify_point(prob, i, gap, time_limit_s, warm, loss, solver)
         n_direct += 1
         line.direct[i] = res
         if res.status == INFEASIBLE:
@@ -382,6 +384,43 @@ def _certify_line(prob: P1Problem, gap: float, time_limit_s: float, designs, hin
     # every point that is still open has had its own certificate (the bisection visits
     # each unsettled interior point); collect the brackets
     return [_point(line, i) for i in range(n)], n_direct
+
+
+def gurobi_available() -> bool:
+    """Whether gurobipy imports (for ``solver="auto"``)."""
+    try:
+        import gurobipy  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _certify_point(prob, i, gap, time_limit_s, warm, loss, solver):
+    """One certificate at local point i. ``"auto"``: Gurobi with a limit of
+    :data:`AUTO_FIRST_S` (at most ``time_limit_s``) where gurobipy is installed, then,
+    if that did not reach the gap, SCIP with ``time_limit_s``, warm-started from Gurobi's
+    verified design; the two brackets are combined by :func:`~.global_gurobi.combine`
+    (each end valid on its own; brackets that do not overlap are an error). Without
+    gurobipy ``"auto"`` is SCIP."""
+    kw = {"gap": gap, "instance": i, "cross_check": False, "loss": loss}
+    if solver != "auto":
+        return certify_p1(prob, time_limit_s=time_limit_s, warm_start=warm, solver=solver,
+                          **kw)
+    if not gurobi_available():
+        return certify_p1(prob, time_limit_s=time_limit_s, warm_start=warm, **kw)
+    from .global_gurobi import combine
+
+    t0 = time.perf_counter()
+    first = certify_p1(prob, time_limit_s=min(AUTO_FIRST_S, time_limit_s), warm_start=warm,
+                       solver="gurobi", **kw)
+    if first.status in (OPTIMAL, INFEASIBLE):
+        return first
+    if first.verified:
+        warm = SimpleNamespace(gain=first.gain, packet_loss=first.packet_loss)
+    second = certify_p1(prob, time_limit_s=time_limit_s, warm_start=warm, **kw)
+    if first.status == ERROR:
+        return second
+    return combine(second, first, time.perf_counter() - t0)
 
 
 def _infeasible(reason: str, source: str = ANALYTIC, seconds: float = 0.0) -> PointCertificate:

@@ -8,10 +8,10 @@ design's gain, the certified best mean-square rate over all linear gains at that
 the largest loss tolerable at rate rho (LMIs, bisected once per plant on a loss grid and
 bracketed per point: :mod:`csc_analysis.bounds.loss_table`), the lower bound on P1 (one
 compiled relaxation per plant, one least-loss split per scenario up to rho) and the DE's
-certified gap, optionally SCIP's certified bracket on J* (``sweep.certify``:
-:func:`_certified_bound`), and optionally a short Monte-Carlo summary. Every variable
-carries its units and its ``kind`` (``exact``, ``bound`` or ``estimate``) in
-:data:`VARIABLES`.
+certified gap, optionally the global solver's certified bracket on J* (``sweep.certify``:
+:func:`_certified_bound`, along the chunk's whole lines of rho), and optionally a short
+Monte-Carlo summary. Every variable carries its units and its ``kind`` (``exact``,
+``bound`` or ``estimate``) in :data:`VARIABLES`.
 """
 
 from __future__ import annotations
@@ -72,15 +72,20 @@ VARIABLES: dict[str, tuple[str, str, str]] = {
                          "sweep.gain_branch_nodes > 0"),
     "gap": ("1", "bound", "(J - lower bound) / J: an upper bound on the design's relative "
             "optimality gap (blank where the lower bound is +inf: P1 certified infeasible)"),
-    "certified_lower_bound": ("1", "bound", "SCIP's certified dual bound on J* of P1 at the "
-                              "point (bounds.global_opt.certify_p1, less 1e-9 relative; "
+    "certified_lower_bound": ("1", "bound", "certified lower bound on J* of P1 at the point: "
+                              "the largest of the global solver's dual bounds at the point "
+                              "and at larger rho on its line (J* is non-increasing in rho; "
+                              "bounds.grid_certify) and the sweep's convex bound "
+                              "(bounds.global_opt.certify_p1, less 1e-9 relative; "
                               "+inf where P1 is certified infeasible, NaN where the solver "
                               "gave no bound: status error, or a time limit before any "
                               "bound above J >= 0); only with sweep.certify"),
-    "certified_upper_bound": ("1", "bound", "cost J of the best design the certificate "
-                              "verified with evaluate_designs (an upper bound on J*; +inf "
-                              "where P1 is certified infeasible, NaN without a verified "
-                              "design); only with sweep.certify"),
+    "certified_upper_bound": ("1", "bound", "cost J of the best design verified at the point "
+                              "with evaluate_designs: the better of the DE designs of its "
+                              "line of rho and the certificates' incumbents (an upper bound "
+                              "on J*, the certified optimum's verified design; +inf where P1 "
+                              "is certified infeasible, NaN without a verified design); only "
+                              "with sweep.certify"),
     "certified_gap": ("1", "bound", "the design's certified gap (J - certified lower bound) / "
                       "J: an upper bound on its relative optimality gap (NaN where the design "
                       "is infeasible or there is no finite certified lower bound)"),
@@ -90,8 +95,14 @@ VARIABLES: dict[str, tuple[str, str, str]] = {
                          "time_limit (stopped on sweep.certify_time_limit_s: the bracket "
                          "reached so far, still valid), 3 error (no bound: solver missing, "
                          "crashed or untrusted)"),
-    "certify_seconds": ("s", "timing", "wall time of the point's certificate (bandwidth part, "
-                        "branch and bound, verification; not the design's DE)"),
+    "certified_source": ("1", "exact", "how the point's bracket was obtained, an index into "
+                         "bounds.grid_certify.SOURCES: 0 direct (the global solver ran at the "
+                         "point), 1 propagated (from the points of its line of rho: lower "
+                         "bounds from larger rho, designs from smaller rho, re-verified here), "
+                         "2 analytic (infeasible without a solver); only with sweep.certify"),
+    "certify_seconds": ("s", "timing", "wall time of the certificate run at the point "
+                        "(branch and bound, verification; 0 where the bracket was "
+                        "propagated; not the design's DE)"),
     "de_generations": ("1", "exact", "DE generations run"),
     "de_evaluations": ("1", "exact", "DE candidate evaluations"),
     "mc_cost": ("1", "estimate", "Monte-Carlo mean accumulated cost over the simulated steps"),
@@ -280,43 +291,50 @@ def _gain_bound(problem, grid, cost, feasible) -> tuple[np.ndarray, np.ndarray]:
 
 #: the variables of :func:`_certified_bound` (only with ``sweep.certify``)
 CERTIFY_VARIABLES = ("certified_lower_bound", "certified_upper_bound", "certified_gap",
-                     "certified_status", "certify_seconds")
+                     "certified_status", "certified_source", "certify_seconds")
 
 
-def _certified_bound(problem, grid, design, cost, loss, feasible) -> dict[str, np.ndarray]:
-    """SCIP's certified bracket on J* at each point of the chunk
-    (:func:`~csc_analysis.bounds.global_opt.certify_batch`, warm-started from the chunk's
-    designs where they are feasible; gap and time limit from the grid's options).
+def _certified_bound(problem, grid, design, cost, feasible, lower) -> dict[str, np.ndarray]:
+    """The certified bracket on J* at each point of the chunk
+    (:func:`~csc_analysis.bounds.grid_certify.certify_grid`: the chunk holds whole lines of
+    rho, :meth:`~.grid.Grid.chunks`, along which brackets propagate; the global solver runs
+    only where the propagated bracket is wider than ``sweep.certify_gap``, warm-started
+    from the best verified design known there; time limit per certificate and solver from
+    the grid's options). The chunk's DE designs are candidates for the upper end (each
+    re-evaluated at every point of its line) and ``lower`` (the sweep's convex bound, or
+    NaN) a pre-filter for the lower end.
 
-    ``certified_lower_bound`` is the solver's dual bound where the status is optimal or
-    time_limit (a dual bound is valid whenever the search stops), +inf where P1 is
-    certified infeasible, and NaN on error or where the solver proved nothing above the
-    trivial J >= 0 (never a bound the solver did not prove); the
-    upper end is the cost of a design the certificate re-verified (NaN without one).
-    ``certified_gap`` is the chunk's design's gap (J - lower)/J, at feasible designs.
+    ``certified_lower_bound`` is the largest valid lower bound at the point (optimal or
+    time_limit: a dual bound is valid whenever the search stops), +inf where P1 is
+    certified infeasible, and NaN on error or where nothing above the trivial J >= 0 was
+    proved (never a bound no solver proved); ``certified_upper_bound`` the cost of the best
+    design verified at the point (the better of DE and the certificates' incumbents; NaN
+    without one). ``certified_gap`` is the chunk's DE design's gap (J - lower)/J, at
+    feasible designs; ``certified_source`` an index into
+    :data:`~csc_analysis.bounds.grid_certify.SOURCES`.
     """
-    from types import SimpleNamespace
+    from ..bounds.global_opt import INFEASIBLE, STATUSES
+    from ..bounds.grid_certify import SOURCES, Design, certify_grid
 
-    from ..bounds.global_opt import ERROR, INFEASIBLE, STATUSES, certify_batch
-
-    warm = [SimpleNamespace(gain=design.gain[i], packet_loss=float(loss[i]))
-            if feasible[i] else None for i in range(problem.n_instances)]
-    results = certify_batch(problem, gap=grid.options.certify_gap,
-                            time_limit_s=grid.options.certify_time_limit_s,
-                            warm_starts=warm, cross_check=False)
-    # J >= 0 (sums of weighted squares): a negative dual bound proves nothing (SCIP's
-    # -infinity, returned as a finite number when the limit strikes before the root LP)
-    lower = np.array([np.nan if r.status == ERROR or not r.lower >= 0 else r.lower
-                      for r in results])
-    upper = np.array([r.upper if r.verified else (np.inf if r.status == INFEASIBLE else np.nan)
-                      for r in results])
+    designs = [Design(design.gain[i], float(design.w_u[i]), float(design.w_d[i]), "DE")
+               if feasible[i] else None for i in range(problem.n_instances)]
+    res = certify_grid(problem, gap=grid.options.certify_gap,
+                       time_limit_s=grid.options.certify_time_limit_s, designs=designs,
+                       lower_bounds=lower, solver=grid.options.certify_solver)
+    pts = res.points
+    # J >= 0 (sums of weighted squares): a negative dual bound proves nothing
+    lower = np.array([p.lower if (p.lower >= 0) else np.nan for p in pts], float)
+    upper = np.array([p.upper if np.isfinite(p.upper) else
+                      (np.inf if p.status == INFEASIBLE else np.nan) for p in pts], float)
     with np.errstate(divide="ignore", invalid="ignore"):
         gap = np.where(feasible & np.isfinite(lower), (cost - lower) / cost, np.nan)
     return {"certified_lower_bound": lower, "certified_upper_bound": upper,
             "certified_gap": gap,
-            "certified_status": np.array([STATUSES.index(r.status) for r in results],
+            "certified_status": np.array([STATUSES.index(p.status) for p in pts],
                                          dtype=np.int8),
-            "certify_seconds": np.array([r.seconds for r in results])}
+            "certified_source": np.array([SOURCES.index(p.source) for p in pts],
+                                         dtype=np.int8),
+            "certify_seconds": np.array([p.seconds for p in pts])}
 
 
 def compute_chunk(task: ChunkTask) -> xr.Dataset:
@@ -380,8 +398,8 @@ def _compute_chunk(task: ChunkTask) -> xr.Dataset:
         data["gap"] = np.where(np.isfinite(lb), (data["cost"] - lb) / data["cost"], np.nan)
     data.update(_monte_carlo(grid, scenarios, design, grid.point_seeds(pts, 1)))
     if grid.options.certify:
-        data.update(_certified_bound(problem, grid, design, data["cost"], loss,
-                                     data["feasible"] > 0))
+        data.update(_certified_bound(problem, grid, design, data["cost"], data["feasible"] > 0,
+                                     lb if grid.options.bounds else None))
     data["compute_seconds"] = np.full(pts.size, (time.perf_counter() - t0) / pts.size)
     coords = {"point": pts}
     for name, vals in grid.coordinates(pts).items():

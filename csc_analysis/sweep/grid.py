@@ -19,7 +19,8 @@ TOML layout::
     monte_carlo_steps = 200      # steps of T_d per Monte-Carlo trial
     certify = false              # SCIP's certified bracket on J* (bounds.global_opt)
     certify_gap = 1e-3           # relative gap at which a point's branch and bound stops
-    certify_time_limit_s = 5.0   # branch-and-bound time limit per point [s]
+    certify_time_limit_s = 5.0   # branch-and-bound time limit per certificate [s]
+    certify_solver = "scip"      # "scip", "gurobi", "both" (cross-checked) or "auto"
     gain_branch_nodes = 0        # > 0: tighten the lower bound by the McCormick relaxation
                                  # branched on K (bounds.gain_branch), at most this many boxes
     gain_branch_gap = 0.1        # ... stopping once (J - bound)/J <= this
@@ -63,7 +64,10 @@ from ..validation import (
 )
 
 Design = Literal["de", "lq_split"]
-_CERTIFY_FIELDS = ("certify", "certify_gap", "certify_time_limit_s")
+_CERTIFY_FIELDS = ("certify", "certify_gap", "certify_time_limit_s", "certify_solver")
+#: solvers of the certificate (bounds.grid_certify): "auto" is Gurobi first (a short
+#: limit) then SCIP where gurobipy is installed, SCIP alone otherwise
+CERTIFY_SOLVERS: tuple[str, ...] = ("scip", "gurobi", "both", "auto")
 _GAIN_BRANCH_FIELDS = ("gain_branch_nodes", "gain_branch_gap")
 DESIGNS: tuple[str, ...] = ("de", "lq_split")
 
@@ -116,6 +120,7 @@ class SweepOptions:
     certify: bool = False
     certify_gap: float = 1e-3
     certify_time_limit_s: float = 5.0
+    certify_solver: str = "scip"
     gain_branch_nodes: int = 0
     gain_branch_gap: float = 0.1
 
@@ -143,6 +148,7 @@ class SweepOptions:
             "sweep.certify_gap", self.certify_gap, 0.0, 1.0, low_open=True, high_open=True)))
         object.__setattr__(self, "certify_time_limit_s", float(check_positive(
             "sweep.certify_time_limit_s", self.certify_time_limit_s, "s")))
+        check_choice("sweep.certify_solver", self.certify_solver, CERTIFY_SOLVERS)
         object.__setattr__(self, "gain_branch_nodes", check_nonnegative_int(
             "sweep.gain_branch_nodes", self.gain_branch_nodes))
         if isinstance(self.gain_branch_gap, bool | np.bool_) or not isinstance(
@@ -224,13 +230,39 @@ class Grid:
 
     def chunks(self) -> list[np.ndarray]:
         """Point numbers of every chunk, deterministic: points of one group in C order, cut
-        into the fewest pieces of at most ``chunk_size``, of near-equal sizes."""
+        into the fewest pieces of at most ``chunk_size``, of near-equal sizes. With
+        ``certify`` on and a ``control.rho`` axis, a chunk holds whole lines of rho (the
+        points that differ only in rho, along which :mod:`~csc_analysis.bounds.grid_certify`
+        propagates brackets), as many as fit in ``chunk_size`` points (at least one)."""
         keys = self.group_keys()
         out = []
         size = self.options.chunk_size
+        if self.options.certify and "control.rho" in self.dims:
+            return self._line_chunks(keys, size)
         for g in np.unique(keys):
             pts = np.flatnonzero(keys == g)
             out.extend(np.array_split(pts, -(-pts.size // size)))
+        return out
+
+    def _line_chunks(self, keys: np.ndarray, size: int) -> list[np.ndarray]:
+        k = self.dims.index("control.rho")
+        idx = np.unravel_index(np.arange(self.n_points), self.shape)
+        rest = [i for i in range(len(self.shape)) if i != k]
+        line_of = (np.ravel_multi_index(tuple(idx[i] for i in rest),
+                                        tuple(self.shape[i] for i in rest))
+                   if rest else np.zeros(self.n_points, dtype=np.int64))
+        out = []
+        for g in np.unique(keys):
+            pts = np.flatnonzero(keys == g)
+            lines = [pts[line_of[pts] == v] for v in dict.fromkeys(line_of[pts].tolist())]
+            cur: list[np.ndarray] = []
+            for line in lines:
+                if cur and sum(c.size for c in cur) + line.size > size:
+                    out.append(np.sort(np.concatenate(cur)))
+                    cur = []
+                cur.append(line)
+            if cur:
+                out.append(np.sort(np.concatenate(cur)))
         return out
 
     def to_dict(self) -> dict[str, Any]:
