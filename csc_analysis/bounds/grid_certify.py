@@ -36,7 +36,12 @@ rho_1 < rho_2 < ... (validity of each step):
 4. **Bisection on the line.** The largest rho is certified first (its lower bound
    covers the whole line), then the smallest rho not yet settled, then, between two
    directly certified points, the middle of the points whose propagated bracket is still
-   wider than ``gap`` -- until none is. Each certificate is warm-started from the best
+   wider than ``gap`` -- until none is. A point between two certified ones is settled
+   without a solver when the upper end's lower bound and the lower end's design are
+   within ``gap`` of each other: where J* is flat in rho (P1c not binding, or neighbouring
+   rho close together). On the report's default grid P1c binds almost everywhere and J*
+   falls by 0.1-3 % from one rho to the next, so most feasible points still need their
+   own certificate there (``benchmarks/README.md``). Each certificate is warm-started from the best
    verified design known at that point (the neighbours' and the DE designs'), and its
    own verified design joins the line's candidates.
 
@@ -378,7 +383,9 @@ def _certify_line(prob: P1Problem, gap: float, time_limit_s: float, designs, hin
         if not inner:
             continue
         mid = 0.5 * (a + b)
-        m = min(inner, key=lambda i: (abs(i - mid), i))
+        # the middle; on a tie the upper one (its lower bound then covers the points below
+        # it, whose designs come from the certified end a)
+        m = min(inner, key=lambda i: (abs(i - mid), -i))
         run(m)
         stack += [(a, m), (m, b)]
     # every point that is still open has had its own certificate (the bisection visits

@@ -1,8 +1,9 @@
 """``build_report``: the sensitivity report, the project's main job.
 
-Runs (or resumes) the report's sweeps in ``OUT/sweeps/`` (the main grid, the other pairs,
-and the certified sub-grid of :mod:`.certified_grid` in ``OUT/sweeps/certified``, all
-through the same runner and executor), the paper's reproduction in
+Runs (or resumes) the report's sweeps in ``OUT/sweeps/`` (the main grid, certified at
+every point in full mode, the other pairs, and -- where the certificate runs on a
+sub-grid, as in fast mode -- the certified sub-grid of :mod:`.certified_grid` in
+``OUT/sweeps/certified``, all through the same runner and executor), the paper's reproduction in
 ``OUT/reproduction/``, the errata derivations and the packet-level queue check, and writes
 ``OUT/index.html`` (with its images in ``OUT/figures/``) and ``OUT/report.json`` (every
 section's findings, availability and timing). Rerunning resumes the sweeps and the
@@ -24,6 +25,7 @@ import numpy as np
 from ..jsonutil import to_jsonable
 from ..scenario import Scenario, preset
 from ..sweep import make_grid, run_sweep
+from ..sweep.certified import certify_summary
 from ..sweep.compute import ChunkTask, compute_chunk
 from .certified_grid import subgrid_axes, subgrid_options
 from .certify import certification_section
@@ -37,9 +39,9 @@ from .summary import headlines
 @dataclass(frozen=True)
 class ReportGrids:
     """The report's sweeps: the main (rho, D_c,max, r) grid, the other pairs, and the
-    certified sub-grid (``certified``: its axes; None: every 4th rho and D_c,max of the
-    main grid and every r, :func:`~.certified_grid.subgrid_axes`; ``certify_subgrid``
-    False: none)."""
+    certified grid (``certified``: None, the main grid itself is certified at every point,
+    :func:`main_options`; or the axes of a separate certified sweep, a sub-grid such as
+    :func:`~.certified_grid.subgrid_axes`; ``certify_subgrid`` False: no certificate)."""
 
     main: dict
     extra: dict[str, dict] = field(default_factory=dict)
@@ -48,13 +50,17 @@ class ReportGrids:
 
 
 def default_grids(fast: bool) -> ReportGrids:
-    """The default grids (``fast``: the coarse CI grids, same code path)."""
+    """The default grids (``fast``: the coarse CI grids, same code path; there the
+    certificate runs on the sub-grid of :func:`~.certified_grid.subgrid_axes`, 3 points,
+    to keep CI short; in full mode on every point of the main grid)."""
     if fast:
+        main = {"control.rho": [0.99, 0.999, 0.9999],
+                "network.d_max_s": [0.06, 0.08, 0.1], "sensing.bits": [4, 6, 8]}
         return ReportGrids(
-            main={"control.rho": [0.99, 0.999, 0.9999],
-                  "network.d_max_s": [0.06, 0.08, 0.1], "sensing.bits": [4, 6, 8]},
+            main=main,
             extra={"bandwidth_snr": {"network.total_bandwidth_hz": [0.75e6, 1.5e6, 3e6],
-                                     "uplink.snr_db": [20.0, 30.0, 40.0]}})
+                                     "uplink.snr_db": [20.0, 30.0, 40.0]}},
+            certified=subgrid_axes(main))
     # 20 rho x 20 D_c,max x 5 r = 2,000 points; rho log-spaced in 1 - rho from 1e-2 to
     # 1e-4, so the feasibility edge near Theorem 4's floor (~0.998 at X_0) falls inside
     return ReportGrids(
@@ -105,6 +111,24 @@ DEFAULT_EXTRA_SECTIONS: tuple[SectionBuilder, ...] = (certification, fleet)
 #: full report, --fast
 GAIN_BRANCH_FULL = 256
 GAIN_BRANCH_FAST = 4
+
+
+#: the certified main grid (full mode): gap, time limit per certificate [s], solver
+CERTIFY_GAP = 1e-3
+CERTIFY_TIME_LIMIT_S = 5.0
+CERTIFY_SOLVER = "auto"
+
+
+def main_options(fast: bool, certify: bool) -> dict:
+    """The main sweep's ``[sweep]`` options: DE, the tighter lower bound (gain branch), and
+    with ``certify`` the certified bracket at every point (bounds.grid_certify; the solver
+    ``auto``: Gurobi first where gurobipy is installed, SCIP alone otherwise)."""
+    opts = {"name": "report-main", "chunk_size": 32,
+            "gain_branch_nodes": GAIN_BRANCH_FAST if fast else GAIN_BRANCH_FULL}
+    if certify:
+        opts |= {"certify": True, "certify_gap": CERTIFY_GAP,
+                 "certify_time_limit_s": CERTIFY_TIME_LIMIT_S, "certify_solver": CERTIFY_SOLVER}
+    return opts
 
 
 @contextmanager
@@ -165,7 +189,8 @@ def build_report(out: str | Path, *, scenario: Scenario | None = None, fast: boo
     # the maps' lower bound: the free-input relaxation tightened by the McCormick relaxation
     # branched on K (bounds.gain_branch), stopping at a 10 % gap
     tight = {"gain_branch_nodes": GAIN_BRANCH_FAST if fast else GAIN_BRANCH_FULL}
-    options = {"name": "report-main", "chunk_size": 32} | tight
+    certify_main = grids.certify_subgrid and grids.certified is None
+    options = main_options(fast, certify_main)
     kw = {"workers": workers, "scheduler": scheduler, "progress": progress}
     main = run_sweep(make_grid(grids.main, sc, options), out / "sweeps" / "main", **kw)
     extra = []
@@ -174,9 +199,10 @@ def build_report(out: str | Path, *, scenario: Scenario | None = None, fast: boo
                       out / "sweeps" / name, **kw)
         extra.append((name, r.dataset))
     cert = None
-    if grids.certify_subgrid:  # SCIP at every point of a sub-grid, same runner/executor
-        axes = grids.certified if grids.certified is not None else subgrid_axes(grids.main)
-        cert = run_sweep(make_grid(axes, sc, subgrid_options(fast)),
+    if certify_main:  # the main sweep is the certified grid
+        cert = main
+    elif grids.certify_subgrid:  # a separate certified sweep, same runner and executor
+        cert = run_sweep(make_grid(grids.certified, sc, subgrid_options(fast)),
                          out / "sweeps" / "certified", **kw)
     with phase("base point", progress):
         base_grid = make_grid({"control.rho": [sc.control.rho]}, sc, tight)
@@ -210,9 +236,11 @@ def build_report(out: str | Path, *, scenario: Scenario | None = None, fast: boo
                "sweeps": {"main": {"points": main.dataset.attrs["n_points"],
                                    "seconds": main.seconds, "executor": main.executor}}
                | {n: {"points": int(d.attrs["n_points"])} for n, d in extra}
-               | ({} if cert is None else {"certified": {
+               | ({} if cert is None or cert is main else {"certified": {
                    "points": cert.dataset.attrs["n_points"], "seconds": cert.seconds,
                    "executor": cert.executor}}),
+               "certified_grid": (None if cert is None else
+                                  {"main_grid": cert is main} | certify_summary(cert.dataset)),
                "sections": [{"id": s.id, "title": s.title, "available": s.available,
                              "missing": s.missing, "findings": list(s.findings),
                              "figures": [f.path for f in s.figures],

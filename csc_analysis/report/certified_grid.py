@@ -52,7 +52,7 @@ def subgrid_axes(main_axes: dict, step: int = SUBGRID_STEP) -> dict:
 def subgrid_options(fast: bool) -> dict:
     """The sub-grid's ``[sweep]`` options: DE designs, no LMI bounds, certification on."""
     return {"name": "report-certified", "chunk_size": 4 if fast else 8, "bounds": False,
-            "certify": True, "certify_gap": SUBGRID_GAP,
+            "certify": True, "certify_gap": SUBGRID_GAP, "certify_solver": "auto",
             "certify_time_limit_s": TIME_LIMIT_FAST_S if fast else TIME_LIMIT_FULL_S}
 
 
@@ -79,32 +79,41 @@ def _at(main: xr.Dataset | None, var: str, coords: dict) -> float:
 
 def subgrid_records(cert: xr.Dataset, main: xr.Dataset | None = None) -> list[dict]:
     """One dict per computed point of the certified sweep ``cert``: its coordinates
-    (``coords``), ``status``, ``lower``, ``upper`` (the certified bracket on J*),
-    ``bracket_gap`` (upper - lower)/upper, ``de_cost`` and ``de_gap`` (the sub-grid's DE
-    design and its certified gap; NaN where infeasible), ``convex_gap`` (the same design
-    against the main sweep's convex lower bound at the same cell, when ``main`` has it),
-    ``seconds`` (the certificate's wall time)."""
+    (``coords``), ``status``, ``source`` (how the bracket was obtained,
+    :data:`~csc_analysis.bounds.grid_certify.SOURCES`), ``lower``, ``upper`` (the
+    certified bracket on J*), ``bracket_gap`` (upper - lower)/upper, ``de_cost`` and
+    ``de_gap`` (the sweep's DE design and its certified gap; NaN where infeasible),
+    ``convex_gap`` (the same design against the main sweep's convex lower bound at the same
+    cell, when ``main`` has it), ``seconds`` (the certificate's wall time at the point)."""
+    from ..bounds.grid_certify import SOURCES
+
     dims = list(cert["done"].dims)
-    flat = cert.stack(_p=dims)
+    done = cert["done"].values.astype(bool)
+    idx = np.argwhere(done)
+    coord_vals = [cert[d].values for d in dims]
+    get = lambda v: cert[v].values[done] if v in cert else np.full(idx.shape[0], np.nan)  # noqa: E731
+    lo, up = get("certified_lower_bound"), get("certified_upper_bound")
+    feas, cost = get("feasible") > 0.5, get("cost")
+    status, src = get("certified_status"), get("certified_source")
+    de_gap, sec = get("certified_gap"), get("certify_seconds")
+    lb = None
+    if main is not None and "lower_bound" in main:
+        lb = main["lower_bound"].reindex({d: cert[d].values for d in dims}).transpose(
+            *dims).values[done]
     out = []
-    for k in range(flat.sizes["_p"]):
-        p = flat.isel(_p=k)
-        if not bool(p["done"].values):
-            continue
-        coords = {d: p[d].values.item() for d in dims}
-        lo = float(p["certified_lower_bound"].values)
-        up = float(p["certified_upper_bound"].values)
-        feas = bool(p["feasible"].values > 0.5)
-        cost = float(p["cost"].values) if feas else float("nan")
-        lb = _at(main, "lower_bound", coords)
+    for k, ix in enumerate(idx):
+        coords = {d: coord_vals[j][ix[j]].item() for j, d in enumerate(dims)}
+        c = float(cost[k]) if feas[k] else float("nan")
+        lbk = float(lb[k]) if lb is not None else float("nan")
         out.append({
-            "coords": coords, "status": STATUSES[int(p["certified_status"].values)],
-            "lower": lo, "upper": up,
-            "bracket_gap": (up - lo) / up if np.isfinite(up) and np.isfinite(lo) and up > 0
-            else float("nan"),
-            "de_cost": cost, "de_gap": float(p["certified_gap"].values),
-            "convex_gap": (cost - lb) / cost if feas and np.isfinite(lb) else float("nan"),
-            "seconds": float(p["certify_seconds"].values)})
+            "coords": coords, "status": STATUSES[int(status[k])],
+            "source": SOURCES[int(src[k])] if np.isfinite(src[k]) else "",
+            "lower": float(lo[k]), "upper": float(up[k]),
+            "bracket_gap": (float(up[k]) - float(lo[k])) / float(up[k])
+            if np.isfinite(up[k]) and np.isfinite(lo[k]) and up[k] > 0 else float("nan"),
+            "de_cost": c, "de_gap": float(de_gap[k]),
+            "convex_gap": (c - lbk) / c if feas[k] and np.isfinite(lbk) else float("nan"),
+            "seconds": float(sec[k])})
     return out
 
 
@@ -114,7 +123,8 @@ def subgrid_summary(records: list[dict]) -> dict:
     st = [r["status"] for r in records]
     de = np.array([r["de_gap"] for r in records], float)
     conv = np.array([r["convex_gap"] for r in records], float)
-    sec = np.array([r["seconds"] for r in records], float)
+    ran = [r.get("source", "direct") == "direct" for r in records]
+    sec = np.array([r["seconds"] for r, x in zip(records, ran, strict=True) if x], float)
     ok = np.isfinite(de)
     worst = int(np.argmax(np.where(ok, de, -np.inf))) if ok.any() else None
     return {"points": len(records), "counts": {s: st.count(s) for s in STATUSES},
@@ -124,6 +134,9 @@ def subgrid_summary(records: list[dict]) -> dict:
             "median_de_gap": float(np.median(de[ok])) if ok.any() else float("nan"),
             "worst_convex_gap": float(np.nanmax(conv[ok])) if np.isfinite(conv[ok]).any()
             else float("nan"),
+            "certificates": int(sum(ran)),
+            "sources": {s: sum(r.get("source") == s for r in records)
+                        for s in ("direct", "propagated", "analytic")},
             "median_seconds": float(np.median(sec)) if sec.size else float("nan"),
             "max_seconds": float(np.max(sec)) if sec.size else float("nan"),
             "total_seconds": float(np.sum(sec))}
@@ -140,7 +153,7 @@ def _coords_text(coords: dict | None) -> str:
 def subgrid_reading(summary: dict, gap: float = SUBGRID_GAP) -> str:
     """One sentence computed from :func:`subgrid_summary`."""
     c = summary["counts"]
-    text = (f"Of the {summary['points']} sub-grid points, {c['optimal']} are certified "
+    text = (f"Of the {summary['points']} certified points, {c['optimal']} are certified "
             f"optimal to a gap of {gap:g}, {c['infeasible']} certified infeasible, "
             f"{c['time_limit']} stopped on the time limit and {c['error']} failed")
     if summary["feasible_designs"]:
@@ -151,8 +164,15 @@ def subgrid_reading(summary: dict, gap: float = SUBGRID_GAP) -> str:
         if np.isfinite(summary["worst_convex_gap"]):
             text += (f", where the convex bound alone leaves up to "
                      f"{summary['worst_convex_gap']:.1%}")
-    return text + (f"; the certificate took a median {summary['median_seconds']:.2f} s per "
-                   f"point (max {summary['max_seconds']:.2f} s).")
+    ran = summary.get("certificates")
+    per = f" at the {ran} points where one ran" if ran is not None else " per point"
+    src = summary.get("sources")
+    if src and (src["propagated"] or src["analytic"]):
+        text += (f"; {src['propagated']} brackets came from their line of rho without a "
+                 f"solver run and {src['analytic']} infeasibility certificates from Theorem 4's "
+                 f"floor or the bandwidth part")
+    return text + (f"; the certificate took a median {summary['median_seconds']:.2f} s{per} "
+                   f"(max {summary['max_seconds']:.2f} s).")
 
 
 def subgrid_figure(records: list[dict], path: str | Path | None = None,

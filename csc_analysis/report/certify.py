@@ -150,8 +150,9 @@ def certification_section(sc: Scenario, out: Path, fast: bool, progress: bool,
         findings.append(sub["reading"])
         if sub["feasible_designs"]:  # one headline: the summary takes one per section first
             head = _first_sentence(findings[0]).rstrip(".") + "; " if findings[:-1] else ""
+            what = "grid" if sub.get("main_grid") else "sub-grid"
             text = head + (
-                f"on the certified sub-grid ({sub['points']} points) the DE design's "
+                f"on the certified {what} ({sub['points']} points) the DE design's "
                 f"certified gap is at most {sub['worst_de_gap']:.2e} at every feasible point "
                 f"({sub['counts']['optimal']} certified optimal, "
                 f"{sub['counts']['time_limit']} on the time limit).")
@@ -175,6 +176,9 @@ def _subgrid(certified, main, out: Path):
     records = subgrid_records(certified, main)
     opts = json.loads(certified.attrs["grid"])["options"]
     summary = subgrid_summary(records)
+    whole = main is not None and certified.attrs.get("grid_fingerprint") == \
+        main.attrs.get("grid_fingerprint")
+    summary["main_grid"] = bool(whole)
     summary["reading"] = subgrid_reading(summary, opts["certify_gap"])
     summary["gap"], summary["time_limit_s"] = opts["certify_gap"], opts["certify_time_limit_s"]
     (out / "figures").mkdir(parents=True, exist_ok=True)
@@ -192,23 +196,50 @@ def _subgrid(certified, main, out: Path):
                  summary["reading"])
     short = {"control.rho": "rho", "network.d_max_s": "D_c,max [s]", "sensing.bits": "r [bit]"}
     dims = list(records[0]["coords"]) if records else []
-    rows = [[*(f"{r['coords'][d]:g}" for d in dims), r["status"], _num(r["lower"]),
-             _num(r["upper"]), _num(r["bracket_gap"], "{:.2e}"), _num(r["de_cost"]),
-             _num(r["de_gap"], "{:.2e}"), _num(r["convex_gap"], "{:.1%}"),
-             f"{r['seconds']:.2f}"] for r in records]
-    body = (f"<h3>Certified sub-grid</h3><p>A second sweep over a "
-            f"{esc(_sizes_text(certified))} sub-grid of the main grid, each point certified by "
-            f"SCIP to a relative gap of {esc(opts['certify_gap'])} with a branch-and-bound "
-            f"time limit of {esc(opts['certify_time_limit_s'])} s, warm-started from its own "
-            f"DE design (the sub-grid's point seeds). The lower bound does not depend on the "
-            f"design: the gap map marks these cells. {esc(summary['reading'])}</p>"
-            f"<details id='certify-subgrid-table'><summary>every sub-grid point "
-            f"({len(records)})</summary>"
-            + table([*(short.get(d, d) for d in dims), "status", "lower bound",
+    shown, note = _table_records(records)
+    rows = [[*(f"{r['coords'][d]:g}" for d in dims), r["status"], r.get("source", ""),
+             _num(r["lower"]), _num(r["upper"]), _num(r["bracket_gap"], "{:.2e}"),
+             _num(r["de_cost"]), _num(r["de_gap"], "{:.2e}"), _num(r["convex_gap"], "{:.1%}"),
+             f"{r['seconds']:.2f}"] for r in shown]
+    how = (f"certified to a relative gap of {esc(opts['certify_gap'])} "
+           f"(bounds.grid_certify: brackets propagated along each line of rho, J* being "
+           f"non-increasing in rho; the global solver, {esc(opts.get('certify_solver', 'scip'))}"
+           f", with a time limit of {esc(opts['certify_time_limit_s'])} s per certificate "
+           f"where the propagated bracket is wider, warm-started from the best verified "
+           f"design known there)")
+    intro = (f"<h3>Certified grid</h3><p>Every point of the main "
+             f"{esc(_sizes_text(certified))} grid, {how}. The cost map shows the certified "
+             f"optimum, the DE gap map the heuristic's distance from it."
+             if whole else
+             f"<h3>Certified sub-grid</h3><p>A second sweep over a "
+             f"{esc(_sizes_text(certified))} sub-grid of the main grid, {how}, with its own "
+             f"DE designs (the sub-grid's point seeds). The lower bound does not depend on the "
+             f"design: the maps mark these cells.")
+    body = (intro + f" {esc(summary['reading'])}</p>"
+            f"<details id='certify-subgrid-table'><summary>{esc(note)} "
+            f"({len(shown)})</summary>"
+            + table([*(short.get(d, d) for d in dims), "status", "source", "lower bound",
                      "upper bound (verified)", "bracket gap", "J of DE",
                      "DE gap (certified)", "DE gap (convex bound)", "seconds"], rows)
             + "</details>")
     return body, (fig,), summary
+
+
+#: above this many points the table lists only the exceptions and the largest DE gaps
+TABLE_ALL_MAX = 200
+
+
+def _table_records(records: list[dict]) -> tuple[list[dict], str]:
+    """The rows of the folded table: every point up to :data:`TABLE_ALL_MAX`, else the
+    points not certified optimal or infeasible and the 30 largest DE gaps."""
+    if len(records) <= TABLE_ALL_MAX:
+        return records, "every point"
+    keep = {k for k, r in enumerate(records) if r["status"] not in ("optimal", "infeasible")}
+    gaps = np.array([r["de_gap"] for r in records], float)
+    order = np.argsort(np.where(np.isfinite(gaps), -gaps, np.inf))[:30]
+    keep |= {int(k) for k in order if np.isfinite(gaps[k])}
+    return ([records[k] for k in sorted(keep)],
+            "the points not certified optimal or infeasible, and the 30 largest DE gaps")
 
 
 def _sizes_text(certified) -> str:

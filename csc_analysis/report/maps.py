@@ -57,11 +57,14 @@ VARIABLE_LABELS = {
     "split": "W_u / W_0 [1]", "rate_bound": "Theorem 4 bound [1 per step]",
     "theorem4_worst_direction": "Theorem 4 bound, worst direction [1 per step]",
     "max_loss_lower": "largest tolerable loss [1]", "lower_bound": "lower bound on J* [1]",
+    "optimum_cost": "J of the certified optimum's design [1]",
+    "de_certified_gap": "DE's certified gap (J_DE-lower)/J_DE [1]",
 }
 
 #: the thresholds that decide something: rate 1 (mean-square stability), loss 0.5, gap 1 %
 THRESHOLDS = {"ms_rate": 1.0, "best_rate_upper": 1.0, "conservatism": 1.0, "rate_bound": 1.0,
-              "theorem4_worst_direction": 1.0, "packet_loss": 0.5, "gap": 0.01}
+              "theorem4_worst_direction": 1.0, "packet_loss": 0.5, "gap": 0.01,
+              "de_certified_gap": 0.01}
 
 #: Okabe & Ito (2008), "Color universal design": distinguishable with any colour vision
 OKABE_ITO = ("#E69F00", "#56B4E9", "#009E73", "#0072B2", "#D55E00", "#CC79A7", "#F0E442")
@@ -76,9 +79,14 @@ MARKS = {
         "global solver: time limit (valid bracket, wider)"),
     1: ("X", "black", "white", "mark-infeasible", "certified infeasible (global solver)"),
 }
+MARKS[3] = ("s", "black", "white", "mark-error", "certificate failed (no bound)")
 #: how the captions name the markers of MARKS
-MARKER_NAMES = {"o": "white circle", "^": "white triangle", "X": "black cross"}
+MARKER_NAMES = {"o": "white circle", "^": "white triangle", "X": "black cross",
+                "s": "black square", "P": "black plus"}
 UNMARKED = "unmarked: convex bound only"
+#: the marker of values outside a clipped colour scale (MapSpec.clip_outliers)
+OUTLIER_MARK = ("P", "black", "white", "mark-outlier")
+OUTLINE_COLOUR = OKABE_ITO[4]
 
 
 @dataclass(frozen=True)
@@ -100,6 +108,15 @@ class MapSpec:
     shared_scale: bool = True
     mask_infeasible: bool = True
     marks: str | None = None
+    #: status codes of ``marks`` to draw (None: every code of :data:`MARKS`)
+    mark_codes: tuple[int, ...] | None = None
+    #: the legend's text for unmarked cells
+    unmarked: str = ""
+    #: clip the colour scale to the robust extent of the values (:func:`robust_extent`)
+    #: and mark the cells outside it
+    clip_outliers: bool = False
+    #: outline the cells whose value exceeds this (None: none)
+    outline_above: float | None = None
 
     @property
     def level(self) -> float | None:
@@ -195,13 +212,46 @@ def panels(ds: xr.Dataset, spec: MapSpec) -> tuple[list[Panel], dict[str, float]
     return out, fixed
 
 
-def _norm(values: list[np.ma.MaskedArray], log: bool):
+def robust_extent(values: np.ndarray, log: bool) -> tuple[float, float]:
+    """The robust extent of ``values`` (finite ones): [q25 - 3 IQR, q75 + 3 IQR] (in log10
+    where ``log``), intersected with [min, max]. A value outside it is an outlier: on a
+    shared scale one cell such as J = 3.7e10 among J ~ 2e6 would otherwise compress every
+    other cell into one colour."""
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v) & ((v > 0) if log else True)]
+    if not v.size:
+        return np.nan, np.nan
+    t = np.log10(v) if log else v
+    q25, q75 = np.quantile(t, [0.25, 0.75])
+    iqr = q75 - q25
+    lo, hi = max(float(t.min()), q25 - 3 * iqr), min(float(t.max()), q75 + 3 * iqr)
+    return (10**lo, 10**hi) if log else (lo, hi)
+
+
+def outliers(pans: list[Panel], spec: MapSpec) -> list[np.ndarray]:
+    """Per panel, the cells (boolean (y, x)) outside the robust extent of the plotted
+    values (all False unless ``spec.clip_outliers``)."""
+    if not spec.clip_outliers:
+        return [np.zeros(p.values.shape, bool) for p in pans]
+    data = np.concatenate([p.values.compressed() for p in pans]) if pans else np.array([])
+    lo, hi = robust_extent(data, spec.log)
+    out = []
+    for p in pans:
+        z = np.ma.filled(p.values.astype(float), np.nan)
+        with np.errstate(invalid="ignore"):
+            out.append(np.isfinite(z) & ((z > hi) | (z < lo)))
+    return out
+
+
+def _norm(values: list[np.ma.MaskedArray], log: bool, extent=None):
     from matplotlib.colors import LogNorm, Normalize
 
     data = np.concatenate([v.compressed() for v in values]) if values else np.array([])
     if not data.size:
         return Normalize(0.0, 1.0)
     lo, hi = float(data.min()), float(data.max())
+    if extent is not None and np.all(np.isfinite(extent)):
+        lo, hi = float(extent[0]), float(extent[1])
     if log and lo > 0:
         return LogNorm(lo, max(hi, lo * 1.0001))
     return Normalize(lo, hi if hi > lo else lo + max(abs(lo), 1.0) * 1e-9)
@@ -231,13 +281,15 @@ def _mask_cells(ax, infeasible: np.ndarray) -> None:
                                       hatch=MASK_HATCH, linewidth=0.0, zorder=2))
 
 
-def _draw_marks(ax, marks: np.ndarray | None) -> set[int]:
+def _draw_marks(ax, marks: np.ndarray | None, codes=None) -> set[int]:
     """One scatter per status code of :data:`MARKS` (gid ``mark-<status>``) at the cells
-    holding it; returns the codes drawn."""
+    holding it (only ``codes``, when given); returns the codes drawn."""
     if marks is None:
         return set()
     drawn = set()
     for code, (marker, face, edge, gid, _) in MARKS.items():
+        if codes is not None and code not in codes:
+            continue
         yy, xx = np.nonzero(marks == code)
         if xx.size:
             ax.scatter(xx, yy, marker=marker, s=28, facecolors=face, edgecolors=edge,
@@ -267,6 +319,10 @@ def marks_text(ds: xr.Dataset, spec: MapSpec) -> str:
     pans, _ = panels(ds, spec)
     counts = {code: sum(int(np.sum(p.marks == code)) for p in pans) for code in MARKS}
     n_cells = sum(p.infeasible.size for p in pans)
+    if spec.mark_codes is not None:  # a fully certified map: only the exceptions marked
+        return (f"Of the {n_cells} cells, {counts[0]} are certified optimal, "
+                f"{counts[1]} certified infeasible, {counts[2]} stopped on the time limit "
+                f"(marked; their bracket is valid but wider) and {counts[3]} failed")
     parts = [f"{counts[0]} certified by the global solver",
              f"{counts[2]} with a global-solver bracket stopped on the time limit",
              f"{counts[1]} certified infeasible"]
@@ -290,11 +346,16 @@ def heatmap(ds: xr.Dataset, spec: MapSpec, out: str | Path | None = None):
     fig, axes = plt.subplots(rows, cols, figsize=(3.7 * cols + 1.2, 3.2 * rows + 0.9),
                              squeeze=False, constrained_layout=True)
     binding = spec.variable == "binding"
-    norm = _norm([p.values for p in pans], spec.log) if spec.shared_scale else None
+    outs = outliers(pans, spec)
+    extent = None
+    if spec.clip_outliers:
+        data = np.concatenate([p.values.compressed() for p in pans]) if pans else np.array([])
+        extent = robust_extent(data, spec.log)
+    norm = _norm([p.values for p in pans], spec.log, extent) if spec.shared_scale else None
     cmap = plt.get_cmap(SEQUENTIAL).copy()
     cmap.set_bad("white")
     level = spec.level
-    contour_drawn = any_nan = any_masked = False
+    contour_drawn = any_nan = any_masked = any_outlier = any_outline = False
     marks_drawn: set[int] = set()
     im = None
     for k, p in enumerate(pans):
@@ -320,7 +381,20 @@ def heatmap(ds: xr.Dataset, spec: MapSpec, out: str | Path | None = None):
         if spec.mask_infeasible or binding:
             _mask_cells(ax, p.infeasible)
             any_masked |= bool(p.infeasible.any())
-        marks_drawn |= _draw_marks(ax, p.marks)
+        marks_drawn |= _draw_marks(ax, p.marks, spec.mark_codes)
+        if outs[k].any():
+            yy, xx = np.nonzero(outs[k])
+            ax.scatter(xx, yy, marker=OUTLIER_MARK[0], s=34, facecolors=OUTLIER_MARK[1],
+                       edgecolors=OUTLIER_MARK[2], linewidths=0.6, zorder=5,
+                       gid=OUTLIER_MARK[3])
+            any_outlier = True
+        if spec.outline_above is not None and not binding:
+            z = np.ma.filled(p.values.astype(float), np.nan)
+            with np.errstate(invalid="ignore"):
+                sel = np.isfinite(z) & (z > spec.outline_above)
+            if sel.any():
+                _outline_cells(ax, sel)
+                any_outline = True
         _ticks(ax, p.x_values, p.y_values, spec.x, spec.y)
         if spec.facet:
             ax.set_title(f"{_label(spec.facet).split(' [')[0]} = {p.facet_value:g}", fontsize=9)
@@ -328,7 +402,8 @@ def heatmap(ds: xr.Dataset, spec: MapSpec, out: str | Path | None = None):
         axes[k // cols][k % cols].set_visible(False)
     if norm is not None and im is not None:
         fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.85,
-                     label=VARIABLE_LABELS.get(spec.variable, spec.variable))
+                     label=VARIABLE_LABELS.get(spec.variable, spec.variable),
+                     extend="max" if any_outlier else "neither")
     handles = []
     if any_masked:
         handles.append(Patch(facecolor=MASK_FACE, edgecolor=MASK_EDGE, hatch=MASK_HATCH,
@@ -342,7 +417,16 @@ def heatmap(ds: xr.Dataset, spec: MapSpec, out: str | Path | None = None):
         handles += [Line2D([], [], ls="", marker=MARKS[c][0], markerfacecolor=MARKS[c][1],
                            markeredgecolor=MARKS[c][2], color=MARKS[c][2], label=MARKS[c][4])
                     for c in sorted(marks_drawn)]
-        handles.append(Line2D([], [], ls="", label=UNMARKED))
+        handles.append(Line2D([], [], ls="", label=spec.unmarked or UNMARKED))
+    if any_outlier:
+        handles.append(Line2D([], [], ls="", marker=OUTLIER_MARK[0],
+                              markerfacecolor=OUTLIER_MARK[1],
+                              markeredgecolor=OUTLIER_MARK[2], color=OUTLIER_MARK[1],
+                              label="outside the colour scale (robust extent; values in "
+                                    "the reading)"))
+    if any_outline:
+        handles.append(Patch(facecolor="none", edgecolor=OUTLINE_COLOUR, lw=1.6,
+                             label=f"outlined: above {spec.outline_above:g}"))
     if binding:
         used = sorted({int(c) for p in pans for c in p.values.compressed()})
         handles = [Patch(color=OKABE_ITO[c], label=f"{CONSTRAINTS[c]} "
@@ -361,6 +445,34 @@ def heatmap(ds: xr.Dataset, spec: MapSpec, out: str | Path | None = None):
         fig.savefig(out, dpi=90)
         plt.close(fig)
     return fig
+
+
+def _outline_cells(ax, sel: np.ndarray) -> None:
+    """A thick Okabe-Ito vermilion frame (gid ``outline``) around each selected cell."""
+    from matplotlib.collections import PatchCollection
+    from matplotlib.patches import Rectangle
+
+    yy, xx = np.nonzero(sel)
+    rects = [Rectangle((x - 0.45, y - 0.45), 0.9, 0.9) for x, y in zip(xx, yy, strict=True)]
+    ax.add_collection(PatchCollection(rects, facecolor="none", edgecolor=OUTLINE_COLOUR,
+                                      linewidth=1.6, zorder=4.5, gid="outline"))
+
+
+def outlined_cells(fig) -> list[list[tuple[float, float]]]:
+    """Per panel of a :func:`heatmap` figure, the (x, y) cell indices of the outlines."""
+    out = []
+    for ax in fig.axes:
+        if not ax.images:
+            continue
+        cells = []
+        for c in ax.collections:
+            if c.get_gid() == "outline":
+                for path in c.get_paths():
+                    v = path.vertices
+                    cells.append((float(np.round(v[:, 0].mean())),
+                                  float(np.round(v[:, 1].mean()))))
+        out.append(sorted(cells))
+    return out
 
 
 def _draw_binding(ax, p: Panel) -> None:
@@ -424,9 +536,9 @@ def reading(ds: xr.Dataset, spec: MapSpec) -> str:
     pans, _ = panels(ds, spec)
     n_cells = sum(p.infeasible.size for p in pans)
     n_feas = n_cells - sum(int(p.infeasible.sum()) for p in pans)
-    edge = _edge_text(pans, spec)
-    head = f"A feasible design exists at {n_feas} of {n_cells} cells"
     if spec.variable == "binding":
+        edge = _edge_text(pans, spec)
+        head = f"A feasible design exists at {n_feas} of {n_cells} cells"
         codes = np.concatenate([p.values.compressed() for p in pans]).astype(int)
         bad = ds["binding"].values[ds["feasible"].values < 0.5].astype(int)
         tail = ""
@@ -439,12 +551,23 @@ def reading(ds: xr.Dataset, spec: MapSpec) -> str:
         return head + (f"; {edge}" if edge else "") + tail + "."
     vals = np.concatenate([p.values.compressed() for p in pans])
     label = VARIABLE_LABELS.get(spec.variable, spec.variable).split(" [")[0]
+    label = label[0].upper() + label[1:]
     if not vals.size:
-        return head + (f"; {edge}" if edge else "") + f"; {label} has no value there."
-    text = (head + (f"; {edge}" if edge else "")
-            + f"; there {label} ranges from {vals.min():.4g} to {vals.max():.4g} "
-              f"(median {np.median(vals):.4g})")
+        return f"{label} has no value at any of the {n_feas} cells with a feasible design."
+    text = (f"{label} ranges from {vals.min():.4g} to {vals.max():.4g} (median "
+            f"{np.median(vals):.4g}) over the {vals.size} cells with a value")
     level = spec.level
     if level is not None:
-        text += f", below {level:g} at {int(np.sum(vals < level))} of {vals.size} cells"
+        text += f", below {level:g} at {int(np.sum(vals < level))} of {vals.size}"
+    if spec.outline_above is not None:
+        text += (f"; {int(np.sum(vals > spec.outline_above))} cells above "
+                 f"{spec.outline_above:g} (outlined)")
+    outs = outliers(pans, spec)
+    n_out = sum(int(o.sum()) for o in outs)
+    if n_out:
+        big = sorted(float(np.ma.filled(p.values.astype(float), np.nan)[o].max())
+                     for p, o in zip(pans, outs, strict=True) if o.any())
+        lo, hi = robust_extent(vals, spec.log)
+        text += (f"; the colour scale is clipped to the robust extent {lo:.4g} to {hi:.4g}, "
+                 f"{n_out} cell(s) outside it are marked (largest {big[-1]:.4g})")
     return text + "."

@@ -29,7 +29,12 @@ def _fig(ds, spec: MapSpec, out: Path, name: str) -> Figure:
     path = out / "figures" / f"{name}.png"
     heatmap(ds, spec, path)
     text, read = caption(ds, spec.variable, spec.threshold), reading(ds, spec)
-    if spec.marks is not None:
+    if spec.marks is not None and spec.mark_codes is not None:  # a certified map
+        text += (" Markers: " + "; ".join(f"{MARKER_NAMES[MARKS[c][0]]} = {MARKS[c][4]}"
+                                          for c in spec.mark_codes)
+                 + f"; {spec.unmarked}.")
+        read = read.rstrip(".") + ". " + marks_text(ds, spec) + "."
+    elif spec.marks is not None:
         text += (" Markers: the certified sub-grid (global solver, SCIP; its lower bound "
                  "holds for any design at the cell): " + "; ".join(
                      f"{MARKER_NAMES[m[0]]} = {m[4]}" for m in MARKS.values())
@@ -64,13 +69,13 @@ def maps_section(main: xr.Dataset, extra: list[tuple[str, xr.Dataset]], sc: Scen
 
     t0 = time.perf_counter()
     rho, dmax, bits = "control.rho", "network.d_max_s", "sensing.bits"
+    opt = certified_maps(main, certified, dmax, rho, bits)
     jobs = [
         (main, MapSpec("binding", dmax, rho, bits, title="Feasible region of P1 and the "
                        "binding constraint"), "feasible_rho_dmax"),
         (main, MapSpec("packet_loss", dmax, rho, bits, threshold=thresholds["packet_loss"],
                        title="Packet loss eps_c of the design"), "loss_rho_dmax"),
-        (main, MapSpec("cost", dmax, rho, bits, log=True, title="J at the DE design "
-                       "(upper bound on J*), log colour scale"), "cost_rho_dmax"),
+        opt["cost_job"],
         (main, MapSpec("ms_rate", dmax, rho, bits, threshold=thresholds["rate"],
                        title="Exact mean-square rate of the DE design"), "msrate_rho_dmax"),
         (main, MapSpec("best_rate_upper", dmax, rho, bits, threshold=thresholds["rate"],
@@ -79,6 +84,7 @@ def maps_section(main: xr.Dataset, extra: list[tuple[str, xr.Dataset]], sc: Scen
         (main, MapSpec("conservatism", dmax, rho, bits, threshold=1.0, title="Theorem 4's "
                        "bound / exact mean-square rate"), "conservatism_rho_dmax"),
     ]
+    jobs += opt["jobs"]
     if np.isfinite(main["gap"].values).any():
         gap_ds, marks = main, None
         if certified is not None and "certified_status" in certified:
@@ -101,8 +107,8 @@ def maps_section(main: xr.Dataset, extra: list[tuple[str, xr.Dataset]], sc: Scen
                          title="Packet loss eps_c"), f"loss_{name}"),
             (ds, MapSpec("ms_rate", x, y, threshold=thresholds["rate"],
                          title="Exact mean-square rate of the design"), f"msrate_{name}"),
-            (ds, MapSpec("cost", x, y, log=True, title="J at the DE design, log colour "
-                         "scale"), f"cost_{name}"),
+            (ds, MapSpec("cost", x, y, log=True, clip_outliers=True,
+                         title="J at the DE design, log colour scale"), f"cost_{name}"),
             (ds, MapSpec("conservatism", x, y, threshold=1.0,
                          title="Theorem 4's bound / exact mean-square rate"),
              f"conservatism_{name}")]
@@ -149,12 +155,94 @@ def maps_section(main: xr.Dataset, extra: list[tuple[str, xr.Dataset]], sc: Scen
           + (f", none below rho = {min(r for r, _ in edge):g}" if edge else "") + ".")
     h2 = (f"{_share(unstable[feas])} feasible designs are not mean-square stable (exact rate "
           f">= 1): P1's Theorem 4 constraint at X_0 does not imply stability.")
-    return Section("maps", "Sensitivity maps of rho, D_c,max and r", (f1, f2, f3),
+    heads = [(h1, "fig-feasible_rho_dmax")]
+    findings = [f1, f2, f3]
+    if opt["headline"]:
+        heads.append((opt["headline"], "fig-degap_rho_dmax"))
+        findings.append(opt["headline"])
+    heads.append((h2, "fig-msrate_rho_dmax"))
+    return Section("maps", "Sensitivity maps of rho, D_c,max and r", tuple(findings),
                    figures=tuple(figs), seconds=time.perf_counter() - t0,
                    data={"feasible_share": float(feas.mean()),
                          "unstable_feasible": int(unstable.sum()),
-                         "headlines": [(h1, "fig-feasible_rho_dmax"),
-                                       (h2, "fig-msrate_rho_dmax")]})
+                         "certified": opt["summary"], "headlines": heads})
+
+
+#: attributes of the maps' derived variables (units, kind, description)
+_OPTIMUM_ATTRS = {"units": "1", "kind": "bound", "long_name": (
+    "J of the certified optimum's verified design: the better of the DE design and the "
+    "certificate's incumbents, re-evaluated at the cell (an upper bound on J*, within the "
+    "certified gap of it where the cell is certified optimal; DE's own J at cells without a "
+    "certificate)")}
+_DE_GAP_ATTRS = {"units": "1", "kind": "bound", "long_name": (
+    "the DE design's certified gap (J_DE - certified lower bound) / J_DE: an upper bound on "
+    "how far the heuristic's design is above the optimum")}
+
+
+def certified_maps(main: xr.Dataset, certified: xr.Dataset | None, dmax: str, rho: str,
+                   bits: str) -> dict:
+    """The cost map of the optimum and the DE gap map (issue: certified maps).
+
+    Returns ``cost_job`` (the cost map: the certified optimum's verified design where a
+    certificate ran, else DE's J, masked where neither has a feasible design, its colour
+    scale clipped to the robust extent with the outliers marked), ``jobs`` (the DE gap
+    map, when there is a certificate) , ``summary`` (largest and median DE gap, counts)
+    and ``headline`` (a sentence, or '')."""
+    from .certified_grid import on_main_grid
+
+    title = "J at the DE design (upper bound on J*), log colour scale"
+    if certified is None or "certified_status" not in certified:
+        spec = MapSpec("cost", dmax, rho, bits, log=True, clip_outliers=True, title=title)
+        return {"cost_job": (main, spec, "cost_rho_dmax"), "jobs": [], "summary": None,
+                "headline": ""}
+    dims = main["cost"].dims
+    up = on_main_grid(main, certified, "certified_upper_bound").transpose(*dims).values
+    lo = on_main_grid(main, certified, "certified_lower_bound").transpose(*dims).values
+    st = on_main_grid(main, certified, "certified_status").transpose(*dims)
+    cost = main["cost"].values
+    de_feas = main["feasible"].values > 0.5
+    has_up = np.isfinite(up)
+    best = np.where(has_up, np.fmin(up, np.where(de_feas, cost, np.inf)), cost)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        de_gap = np.where(de_feas & np.isfinite(lo), (cost - lo) / cost, np.nan)
+    whole = bool(np.isfinite(st.values[main["done"].values]).all())
+    codes = (2, 3) if whole else None
+    unmarked = ("unmarked: certified optimal (verified bracket within the gap) or "
+                "certified infeasible" if whole else "unmarked: not certified (DE's J)")
+    ds = main.assign(optimum_cost=(dims, best, _OPTIMUM_ATTRS),
+                     feasible=(dims, (de_feas | has_up).astype(float),
+                               main["feasible"].attrs),
+                     certified_mark=st, de_certified_gap=(dims, de_gap, _DE_GAP_ATTRS))
+    cost_spec = MapSpec("optimum_cost", dmax, rho, bits, log=True, clip_outliers=True,
+                        marks="certified_mark", mark_codes=codes, unmarked=unmarked,
+                        title="J of the certified optimum's verified design, log colour "
+                              "scale")
+    gap_ds = ds.assign(feasible=main["feasible"])  # the DE gap exists where DE is feasible
+    gap_spec = MapSpec("de_certified_gap", dmax, rho, bits, log=True, threshold=0.01,
+                       outline_above=0.01, marks="certified_mark", mark_codes=codes,
+                       unmarked=unmarked, title="DE design's certified gap (J_DE - lower)/"
+                                                "J_DE, log colour scale")
+    g = de_gap[np.isfinite(de_gap)]
+    stv = st.values[np.isfinite(st.values)].astype(int)
+    from ..bounds.global_opt import STATUSES
+
+    counts = {s: int(np.sum(stv == k)) for k, s in enumerate(STATUSES)}
+    summary = {"cells": int(np.isfinite(st.values).sum()), "counts": counts,
+               "whole_grid": whole, "de_designs": int(g.size),
+               "max_de_gap": float(g.max()) if g.size else float("nan"),
+               "median_de_gap": float(np.median(g)) if g.size else float("nan"),
+               "above_1pct": int(np.sum(g > 0.01))}
+    headline = ""
+    if g.size:
+        where = "every" if whole else f"{summary['cells']} certified"
+        headline = (f"Against the certified optimum at {where} point of the grid, the DE "
+                    f"design is at most {summary['max_de_gap']:.2%} above it (median "
+                    f"{summary['median_de_gap']:.2%}); {summary['above_1pct']} of {g.size} "
+                    f"feasible DE designs are more than 1 % off, and {counts['time_limit']} "
+                    f"points stopped on the time limit (valid, wider brackets).")
+    return {"cost_job": (ds, cost_spec, "cost_rho_dmax"),
+            "jobs": [(gap_ds, gap_spec, "degap_rho_dmax")], "summary": summary,
+            "headline": headline}
 
 
 def bounds_section(main: xr.Dataset, out: Path) -> Section:

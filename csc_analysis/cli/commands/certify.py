@@ -37,15 +37,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_operating_point_arguments(p)
     add_certify_arguments(p)
     p.add_argument("--seed", type=int, default=0, help="seed of the DE warm start (default 0)")
+    p.add_argument("--solver", default="scip", choices=("scip", "gurobi", "both"),
+                   help="the global solver (default scip; gurobi needs gurobipy; both: "
+                   "the two brackets must overlap, else status error)")
     add_variant_argument(p)
 
 
-def certificate(prob: P1Problem, de, gap: float, time_limit_s: float) -> dict:
+def certificate(prob: P1Problem, de, gap: float, time_limit_s: float,
+                solver: str = "scip") -> dict:
     """The JSON keys of ``csc certify`` for a problem and its DE design (or None)."""
     from ...bounds.global_opt import certify_p1
 
     warm = de if de is not None and de.feasible else None
-    res = certify_p1(prob, gap=gap, time_limit_s=time_limit_s, warm_start=warm)
+    res = certify_p1(prob, gap=gap, time_limit_s=time_limit_s, warm_start=warm,
+                     solver=solver)
     de_cost = float(de.cost) if warm is not None else None
     de_gap = None
     if de_cost is not None and np.isfinite(res.lower) and de_cost > 0:
@@ -79,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     sc = operating_point_scenario(args)
     prob = P1Problem.from_scenario(sc, variant=variant)
     de = solve_p1(prob, settings=sc.de, seed=args.seed)
-    out = certificate(prob, de, args.cert_gap, args.cert_time_limit)
+    out = certificate(prob, de, args.cert_gap, args.cert_time_limit, args.solver)
     if args.json:
         print_json(out)
         return 0

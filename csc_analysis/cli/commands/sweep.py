@@ -52,8 +52,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--design", default=None, help="'de' (default) or 'lq_split'")
     p.add_argument("--no-bounds", action="store_true", help="skip the LMI rates and the "
                    "lower bound")
-    p.add_argument("--certify", action="store_true", help="add SCIP's certified bracket on "
-                   "J* at every point (certified_lower_bound, ...; bounds.global_opt)")
+    p.add_argument("--certify", action="store_true", help="add the certified bracket on J* "
+                   "at every point (certified_lower_bound, ...; bounds.grid_certify: "
+                   "propagated along rho, the global solver where that is not enough)")
+    p.add_argument("--solver", default=None, choices=("scip", "gurobi", "both", "auto"),
+                   help="the certificate's solver (default scip; both: cross-checked; auto: "
+                   "Gurobi first where installed)")
     p.add_argument("--certify-gap", type=float, default=None, metavar="G",
                    help="relative gap of each point's certificate, in (0, 1) (default 1e-3)")
     p.add_argument("--certify-time-limit", type=float, default=None, metavar="S",
@@ -102,7 +106,8 @@ def build_grid(args: argparse.Namespace):
         opts["certify"] = True
     for key, flag, value in (("certify_gap", "--certify-gap", args.certify_gap),
                              ("certify_time_limit_s", "--certify-time-limit",
-                              args.certify_time_limit)):
+                              args.certify_time_limit),
+                             ("certify_solver", "--solver", args.solver)):
         if value is not None:
             if not opts.get("certify", False):
                 raise ScenarioError(f"{flag} needs --certify (or certify = true in the "
@@ -116,11 +121,10 @@ def summary(run) -> dict:
     done = ds["done"].values
     feas = ds["feasible"].values[done] if "feasible" in ds else np.array([])
     extra = {}
-    if "certified_status" in ds:  # --certify: points per certificate status
-        from ...bounds.global_opt import STATUSES
+    if "certified_status" in ds:  # --certify: statuses, sources, time, the DE gap
+        from ...sweep.certified import certify_summary
 
-        codes = ds["certified_status"].values[done]
-        extra["certified"] = {s: int(np.sum(codes == k)) for k, s in enumerate(STATUSES)}
+        extra = certify_summary(ds)
     return {
         "store": str(run.store), "executor": run.executor, "points": int(done.size),
         "points_done": int(done.sum()), "chunks_total": run.total_chunks,

@@ -1,0 +1,136 @@
+"""Certifying a whole grid (bounds/grid_certify.py, the sweep's certify); figures in
+benchmarks/README.md.
+
+Modes (``python benchmarks/bench_grid_certify.py MODE``):
+
+``lines``  a sample of lines of rho of the report's default grid (``--lines``: "D,r"
+           pairs), each certified three ways in one run: today's per-point certificate
+           (``certify_batch``: the loss recomputed and SCIP run at every point), every point
+           directly but the least loss shared (``certify_grid(propagate=False)``), and the
+           grid machinery (``certify_grid``); DE designs (one batch, seeds 0..) as warm
+           starts for all three. Prints certified points per second and the counts.
+``grid``   the report's main grid (20 x 20 x 5; ``--fast``: the CI grid) swept with
+           certification exactly as ``csc report`` does it (``--workers``: a local Dask
+           cluster); prints the wall time, the counts by status and source, and the
+           distribution of the per-point certificate time.
+``solvers`` SCIP, Gurobi and both on the same points (``--points``), one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+from csc_analysis.bounds.global_opt import certify_batch, certify_p1
+from csc_analysis.bounds.grid_certify import Design, certify_grid
+from csc_analysis.model.design import P1Problem
+from csc_analysis.optimize import solve_p1_batch
+from csc_analysis.report.build import default_grids
+from csc_analysis.scenario import table2
+
+GAP, LIMIT = 1e-3, 5.0
+
+
+def _line(d: float, r: int):
+    rhos = default_grids(False).main["control.rho"]
+    scs = [table2().with_overrides({"control.rho": x, "network.d_max_s": d,
+                                    "sensing.bits": r}) for x in rhos]
+    prob = P1Problem.from_scenarios(scs)
+    de = solve_p1_batch(prob, settings=scs[0].de, seeds=list(range(len(scs))))
+    return prob, de
+
+
+def lines(spec: list[str], limit: float) -> None:
+    tot = {"today": [0.0, 0], "shared loss": [0.0, 0], "grid": [0.0, 0]}
+    for item in spec:
+        d, r = item.split(",")
+        prob, de = _line(float(d), int(r))
+        des = [Design(x.gain, x.w_u, x.w_d, "DE") if x.feasible else None for x in de]
+        warm = [x if x.feasible else None for x in de]
+        t0 = time.perf_counter()
+        today = certify_batch(prob, gap=GAP, time_limit_s=limit, warm_starts=warm,
+                              cross_check=False)
+        t_today = time.perf_counter() - t0
+        direct = certify_grid(prob, gap=GAP, time_limit_s=limit, designs=des, propagate=False)
+        grid = certify_grid(prob, gap=GAP, time_limit_s=limit, designs=des)
+        ok = lambda sts: sum(s in ("optimal", "infeasible") for s in sts)  # noqa: E731
+        rows = (("today", t_today, ok([x.status for x in today]), len(today)),
+                ("shared loss", direct.seconds, ok([p.status for p in direct.points]),
+                 direct.direct),
+                ("grid", grid.seconds, ok([p.status for p in grid.points]), grid.direct))
+        for name, sec, n_ok, n_run in rows:
+            tot[name][0] += sec
+            tot[name][1] += n_ok
+            print(f"D={d} r={r} {name:<12} {sec:7.1f} s  certified {n_ok:2d}/{prob.n_instances}"
+                  f"  certificates run {n_run:2d}  {n_ok / sec:5.2f} points/s", flush=True)
+        print(f"   grid: {grid.stats}", flush=True)
+    for name, (sec, n_ok) in tot.items():
+        print(f"total {name:<12} {sec:7.1f} s  certified {n_ok}  {n_ok / sec:.2f} points/s")
+    print(f"load average {os.getloadavg()}")
+
+
+def grid(workers: int | None, fast: bool, limit: float, solver: str) -> None:
+    from csc_analysis.report.build import main_options
+    from csc_analysis.sweep import make_grid, run_sweep
+    from csc_analysis.sweep.certified import certify_summary
+
+    axes = default_grids(fast).main
+    g = make_grid(axes, table2(), main_options(fast, certify=True)
+                  | {"certify_time_limit_s": limit, "certify_solver": solver})
+    load0 = os.getloadavg()
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        run = run_sweep(g, Path(tmp) / "main", workers=workers, progress=True)
+        wall = time.perf_counter() - t0
+    print(f"{g.n_points} points, {run.executor}, gap {GAP:g}, limit {limit:g} s, solver "
+          f"{solver}: {wall:.1f} s wall (DE, bounds and certificates); load {load0} -> "
+          f"{os.getloadavg()}")
+    for k, v in certify_summary(run.dataset).items():
+        print(f"  {k}: {v}")
+
+
+def solvers(points: list[str], limit: float) -> None:
+    from csc_analysis.bounds.loss_reduction import reachable_loss
+    from csc_analysis.optimize import solve_p1
+
+    for p in points:
+        rho, d, r = p.split(",")
+        sc = table2().with_overrides({"control.rho": float(rho), "network.d_max_s": float(d),
+                                      "sensing.bits": int(r)})
+        prob = P1Problem.from_scenario(sc)
+        loss = reachable_loss(prob)
+        de = solve_p1(prob, settings=sc.de, seed=0)
+        for s in ("scip", "gurobi", "both"):
+            res = certify_p1(prob, gap=GAP, time_limit_s=limit, cross_check=False, loss=loss,
+                             warm_start=de if de.feasible else None, solver=s)
+            print(f"({p}) {s:<7} {res.status:<10} {res.seconds:6.2f} s  gap {res.gap:.2e}  "
+                  f"[{res.lower:.9g}, {res.upper:.9g}]  nodes {res.nodes}", flush=True)
+    print(f"load average {os.getloadavg()}")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("mode", choices=("lines", "grid", "solvers"))
+    p.add_argument("--lines", nargs="*", default=["0.1,4", "0.1,6", "0.08,6", "0.06,8"])
+    p.add_argument("--points", nargs="*", default=["0.998871,0.1,4", "0.999,0.1,6",
+                                                    "0.9995,0.08,4", "0.9999,0.07,8",
+                                                    "0.999114,0.06,6", "0.995,0.1,4"])
+    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--time-limit", type=float, default=LIMIT)
+    p.add_argument("--solver", default="scip")
+    p.add_argument("--fast", action="store_true")
+    a = p.parse_args()
+    print(f"load average {os.getloadavg()}")
+    if a.mode == "lines":
+        lines(a.lines, a.time_limit)
+    elif a.mode == "grid":
+        grid(a.workers, a.fast, a.time_limit, a.solver)
+    else:
+        solvers(a.points, a.time_limit)
+
+
+if __name__ == "__main__":
+    main()
