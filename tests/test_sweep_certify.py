@@ -18,6 +18,7 @@ import xarray as xr
 from conftest import crash_scip
 
 from csc_analysis.bounds.global_opt import STATUSES
+from csc_analysis.bounds.grid_certify import SOURCES
 from csc_analysis.errors import InvalidArgumentError
 from csc_analysis.model.design import P1Problem
 from csc_analysis.scenario import table2
@@ -77,7 +78,12 @@ def test_certified_lower_bound_is_a_valid_bound_with_consistent_statuses(chunk):
                                       np.array([[de.w_u]]), np.array([[de.w_d]]))
                 assert bool(ev.feasible[0, 0]) and lo[i] <= float(ev.cost[0, 0])
     assert {int(s) for s in st} == {OPTIMAL, INFEASIBLE}
-    assert np.all(ds["certify_seconds"].values > 0)
+    # a certificate ran exactly where the source says so (the infeasible point: Theorem 4's
+    # floor, once per line, no solver)
+    direct = ds["certified_source"].values == SOURCES.index("direct")
+    assert np.all(ds["certify_seconds"].values[direct] > 0)
+    assert np.all(ds["certify_seconds"].values[~direct] == 0)
+    assert ds["certified_source"].values[1] == SOURCES.index("analytic")
 
 
 def _least_loss(sc) -> float:
@@ -120,9 +126,12 @@ def test_missing_or_crashing_solver_gives_nan_and_the_error_status(monkeypatch):
     monkeypatch.setattr(go, "solver_version", missing)
     ds = compute_chunk(ChunkTask(g, 0, np.array([0])))
     assert int(ds["certified_status"].values[0]) == ERROR
-    for v in ("certified_lower_bound", "certified_upper_bound", "certified_gap"):
+    for v in ("certified_lower_bound", "certified_gap"):
         assert np.isnan(ds[v].values[0]), v
     assert np.isfinite(ds["cost"].values[0])  # the rest of the point is computed
+    # the upper end needs no solver: the DE design, re-evaluated by the model
+    assert ds["certified_upper_bound"].values[0] == pytest.approx(ds["cost"].values[0],
+                                                                   rel=1e-12)
     monkeypatch.undo()
 
     crash_scip(monkeypatch)

@@ -239,7 +239,10 @@ def outliers(pans: list[Panel], spec: MapSpec) -> list[np.ndarray]:
     for p in pans:
         z = np.ma.filled(p.values.astype(float), np.nan)
         with np.errstate(invalid="ignore"):
-            out.append(np.isfinite(z) & ((z > hi) | (z < lo)))
+            # the ends are the data's own values where the fence lies beyond them: a
+            # relative tolerance keeps the rounding of 10**log10(v) from flagging them
+            out.append(np.isfinite(z) & ((z > hi * (1 + 1e-9)) | (z < lo * (1 - 1e-9)
+                                                                 if lo > 0 else z < lo)))
     return out
 
 
@@ -558,7 +561,7 @@ def reading(ds: xr.Dataset, spec: MapSpec) -> str:
             f"{np.median(vals):.4g}) over the {vals.size} cells with a value")
     level = spec.level
     if level is not None:
-        text += f", below {level:g} at {int(np.sum(vals < level))} of {vals.size}"
+        text += f", below {level:g} at {int(np.sum(vals < level))} of {vals.size} cells"
     if spec.outline_above is not None:
         text += (f"; {int(np.sum(vals > spec.outline_above))} cells above "
                  f"{spec.outline_above:g} (outlined)")
