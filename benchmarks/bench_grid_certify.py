@@ -8,7 +8,9 @@ Modes (``python benchmarks/bench_grid_certify.py MODE``):
            (``certify_batch``: the loss recomputed and SCIP run at every point), every point
            directly but the least loss shared (``certify_grid(propagate=False)``), and the
            grid machinery (``certify_grid``); DE designs (one batch, seeds 0..) as warm
-           starts for all three. Prints certified points per second and the counts.
+           starts for all three. Prints certified points per CPU second of this process
+           (the solvers run in it; ``time.process_time``, robust to a shared machine's
+           load) and the counts; ``--solver``: the solver of the two certify_grid runs.
 ``grid``   the report's main grid (20 x 20 x 5; ``--fast``: the CI grid) swept with
            certification exactly as ``csc report`` does it (``--workers``: a local Dask
            cluster); prints the wall time, the counts by status and source, and the
@@ -43,32 +45,37 @@ def _line(d: float, r: int):
     return prob, de
 
 
-def lines(spec: list[str], limit: float) -> None:
+def lines(spec: list[str], limit: float, solver: str) -> None:
     tot = {"today": [0.0, 0], "shared loss": [0.0, 0], "grid": [0.0, 0]}
     for item in spec:
         d, r = item.split(",")
         prob, de = _line(float(d), int(r))
         des = [Design(x.gain, x.w_u, x.w_d, "DE") if x.feasible else None for x in de]
         warm = [x if x.feasible else None for x in de]
-        t0 = time.perf_counter()
+        c0 = time.process_time()
         today = certify_batch(prob, gap=GAP, time_limit_s=limit, warm_starts=warm,
                               cross_check=False)
-        t_today = time.perf_counter() - t0
-        direct = certify_grid(prob, gap=GAP, time_limit_s=limit, designs=des, propagate=False)
-        grid = certify_grid(prob, gap=GAP, time_limit_s=limit, designs=des)
+        c1 = time.process_time()
+        direct = certify_grid(prob, gap=GAP, time_limit_s=limit, designs=des, propagate=False,
+                              solver=solver)
+        c2 = time.process_time()
+        grid = certify_grid(prob, gap=GAP, time_limit_s=limit, designs=des, solver=solver)
+        c3 = time.process_time()
         ok = lambda sts: sum(s in ("optimal", "infeasible") for s in sts)  # noqa: E731
-        rows = (("today", t_today, ok([x.status for x in today]), len(today)),
-                ("shared loss", direct.seconds, ok([p.status for p in direct.points]),
+        rows = (("today", c1 - c0, ok([x.status for x in today]), len(today)),
+                ("shared loss", c2 - c1, ok([p.status for p in direct.points]),
                  direct.direct),
-                ("grid", grid.seconds, ok([p.status for p in grid.points]), grid.direct))
+                ("grid", c3 - c2, ok([p.status for p in grid.points]), grid.direct))
         for name, sec, n_ok, n_run in rows:
             tot[name][0] += sec
             tot[name][1] += n_ok
-            print(f"D={d} r={r} {name:<12} {sec:7.1f} s  certified {n_ok:2d}/{prob.n_instances}"
-                  f"  certificates run {n_run:2d}  {n_ok / sec:5.2f} points/s", flush=True)
+            print(f"D={d} r={r} {name:<12} {sec:7.1f} s CPU  certified {n_ok:2d}/"
+                  f"{prob.n_instances}  certificates run {n_run:2d}  {n_ok / sec:5.2f} "
+                  f"points per CPU second", flush=True)
         print(f"   grid: {grid.stats}", flush=True)
     for name, (sec, n_ok) in tot.items():
-        print(f"total {name:<12} {sec:7.1f} s  certified {n_ok}  {n_ok / sec:.2f} points/s")
+        print(f"total {name:<12} {sec:7.1f} s CPU  certified {n_ok}  {n_ok / sec:.2f} points "
+              f"per CPU second")
     print(f"load average {os.getloadavg()}")
 
 
@@ -125,7 +132,7 @@ def main() -> None:
     a = p.parse_args()
     print(f"load average {os.getloadavg()}")
     if a.mode == "lines":
-        lines(a.lines, a.time_limit)
+        lines(a.lines, a.time_limit, a.solver)
     elif a.mode == "grid":
         grid(a.workers, a.fast, a.time_limit, a.solver)
     else:

@@ -1,7 +1,8 @@
 """bounds.grid_certify: brackets propagated along rho against direct certificates.
 
-References are independent of the propagation: today's per-point certificate
-(``certify_batch``, the loss recomputed and the solver run at every point), the model's own
+References are independent of the propagation: a certificate at every point
+(``certify_grid(propagate=False)``: the solver run at every point, without designs or
+bounds from the other points), the model's own
 re-evaluation of every design (``evaluate_designs``), DE designs of the same points (each
 verified design's cost is >= J*, so >= any valid lower bound, at its own rho and at every
 larger one), and Theorem 4's gain-independent floor for the analytic infeasibility.
@@ -18,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from csc_analysis.bounds.global_opt import INFEASIBLE, OPTIMAL, certify_batch
+from csc_analysis.bounds.global_opt import INFEASIBLE, OPTIMAL
 from csc_analysis.bounds.grid_certify import (
     ANALYTIC,
     DIRECT,
@@ -55,10 +56,28 @@ def runs():
     prob, base = _problem()
     good = _designs(prob, base, 60, 0)
     grid = certify_grid(prob, gap=GAP, time_limit_s=20.0, designs=good)
-    direct = certify_batch(prob, gap=GAP, time_limit_s=20.0, cross_check=False)
+    # the reference: a certificate at every point (the least loss shared, as it does not
+    # depend on rho; certify_batch, which recomputes it per point, is benchmarked instead)
+    # at the points the propagation settled without a solver (the others are certified
+    # directly by both, the same computation)
+    at = [i for i, p in enumerate(grid.points) if p.source == PROPAGATED]
+    ref = certify_grid(prob.take(at), gap=GAP, time_limit_s=20.0, propagate=False) \
+        if at else None
+    direct = {} if ref is None else \
+        {i: _Direct(p) for i, p in zip(at, ref.points, strict=True)}
     crippled = certify_grid(prob, gap=GAP, time_limit_s=20.0,
                             designs=_designs(prob, base, 1, 100))
-    return prob, good, grid, direct, crippled
+    return prob, good, grid, direct, crippled, ref
+
+
+class _Direct:
+    """A direct certificate's bracket and design, as the test reads it."""
+
+    def __init__(self, p):
+        self.status, self.lower, self.upper = p.status, p.lower, p.upper
+        self.verified = p.design is not None
+        d = p.design
+        self.gain, self.w_u, self.w_d = (d.gain, d.w_u, d.w_d) if d else (None,) * 3
 
 
 def _cost(prob, i, design) -> float:
@@ -70,14 +89,12 @@ def _cost(prob, i, design) -> float:
 
 @pytest.mark.timeout(120)
 def test_propagated_brackets_are_valid_and_agree_with_direct_certificates(runs):
-    prob, good, grid, direct, _ = runs
+    prob, good, grid, direct, _, ref = runs
     verified = [d for d in good if d is not None]
-    verified += [Design(r.gain, r.w_u, r.w_d, "direct") for r in direct if r.verified]
-    for i, (p, d) in enumerate(zip(grid.points, direct, strict=True)):
-        assert p.status == d.status or (d.status != OPTIMAL and p.status == OPTIMAL), i
-        if d.status == INFEASIBLE:
-            assert p.status == INFEASIBLE and p.lower == np.inf
-            continue
+    verified += [Design(r.gain, r.w_u, r.w_d, "direct") for r in direct.values() if r.verified]
+    verified += [p.design for p in grid.points if p.design is not None]
+    assert grid.points[0].status == INFEASIBLE and grid.points[0].lower == np.inf
+    for i, p in enumerate(grid.points[1:], 1):
         assert p.status == OPTIMAL and p.gap <= GAP
         # never invalid: below every design verified at this point (the DE designs of the
         # line, which are feasible here where their rate bound allows, and the direct
@@ -86,14 +103,21 @@ def test_propagated_brackets_are_valid_and_agree_with_direct_certificates(runs):
         assert p.lower <= min(costs) * (1 + 1e-12)
         # the upper end is the model's cost of the reported design at this very point
         assert _cost(prob, i, p.design) == pytest.approx(p.upper, rel=1e-12)
-        # never tighter than the direct certificate: the two brackets overlap
-        assert p.lower <= d.upper * (1 + 1e-12) and d.lower <= p.upper * (1 + 1e-12)
+        if i in direct:  # never tighter than a direct certificate: the brackets overlap
+            d = direct[i]
+            assert d.status == OPTIMAL
+            assert p.lower <= d.upper * (1 + 1e-12) and d.lower <= p.upper * (1 + 1e-12)
     # analytic infeasibility at rho = 0.99, and the propagation settled a point without a
     # solver run
     assert grid.points[0].source == ANALYTIC
-    prop = [p for p in grid.points if p.source == PROPAGATED]
-    assert prop and all(p.seconds == 0 and p.status == OPTIMAL for p in prop)
-    assert grid.direct < len(RHOS) - 1 == sum(d.status == OPTIMAL for d in direct)
+    # the bisection certifies 0.9999 (the top), 0.999 (the lowest open point) and the
+    # middle of the two (the upper on a tie); one or both of the points within 1e-9 of
+    # 0.999 are settled by the propagation alone
+    prop = [i for i, p in enumerate(grid.points) if p.source == PROPAGATED]
+    assert prop and set(prop) <= {2, 3} and sorted(direct) == prop
+    assert all(grid.points[i].seconds == 0 for i in prop)
+    assert grid.direct == len(RHOS) - 1 - len(prop)
+    assert all(p.source == DIRECT for p in ref.points)
     assert grid.stats["sources"][DIRECT] == grid.direct
 
 
@@ -101,7 +125,7 @@ def test_propagated_brackets_are_valid_and_agree_with_direct_certificates(runs):
 def test_crippled_de_gives_the_same_certified_optimum(runs):
     """DE with one generation: its designs are far worse, yet the certified optimum (the
     verified upper end) agrees with the one found from good designs to within the gap."""
-    _, _, grid, _, crippled = runs
+    _, _, grid, _, crippled, _ = runs
     for p, q in zip(grid.points, crippled.points, strict=True):
         assert p.status == q.status
         if p.status != OPTIMAL:
