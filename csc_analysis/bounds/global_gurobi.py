@@ -269,9 +269,13 @@ def combine(a, b, seconds: float):
         return replace(bad, solver=name, seconds=seconds, checks=checks,
                        reason=f"{bad.solver}: {bad.reason}")
     if (a.status == go.INFEASIBLE) != (b.status == go.INFEASIBLE):
-        return replace(a, status=go.ERROR, lower=np.nan, solver=name, seconds=seconds,
-                       checks=checks, reason=f"the solvers disagree on feasibility "
-                       f"({a.solver}: {a.status}, {b.solver}: {b.status})")
+        inf, other = (a, b) if a.status == go.INFEASIBLE else (b, a)
+        if other.verified:  # a verified design refutes the infeasibility claim
+            return replace(other, status=go.ERROR, lower=np.nan, solver=name,
+                           seconds=seconds, checks=checks, gap=np.inf,
+                           reason=f"the solvers disagree on feasibility ({inf.solver}: "
+                           f"infeasible, {other.solver} verified a design)")
+        return replace(inf, solver=name, seconds=seconds, checks=checks)
     if a.status == go.INFEASIBLE:
         return replace(a, solver=name, seconds=seconds, checks=checks)
     lo = max(a.lower, b.lower)
