@@ -179,7 +179,11 @@ def certify_gurobi(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float
         env.start()
         mdl, gain_vars, data = build_gurobi_model(prob, loss.eps_lower, formulation, env)
         mdl.Params.MIPGap = gap / 2
-        mdl.Params.TimeLimit = time_limit_s
+        # the limit in Gurobi's deterministic work units (about a second each), as SCIP's
+        # is in CPU seconds: the outcome does not depend on the machine's load; the wall
+        # clock only as a backstop
+        mdl.Params.WorkLimit = time_limit_s
+        mdl.Params.TimeLimit = 20.0 * time_limit_s
         mdl.Params.Threads = 1
         mdl.Params.NonConvex = 2
         tol["feastol"] = float(mdl.Params.FeasibilityTol)
@@ -196,7 +200,8 @@ def certify_gurobi(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float
 
     st_code = int(mdl.Status)
     st = {GRB.OPTIMAL: "optimal", GRB.INFEASIBLE: "infeasible", GRB.TIME_LIMIT: "timelimit",
-          GRB.INF_OR_UNBD: "inf_or_unbd"}.get(st_code, f"status {st_code}")
+          GRB.WORK_LIMIT: "timelimit", GRB.INF_OR_UNBD: "inf_or_unbd"}.get(
+        st_code, f"status {st_code}")
     nodes = int(mdl.NodeCount)
     scale2 = data.scale**2
     if st == "infeasible":

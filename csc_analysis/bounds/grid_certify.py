@@ -80,8 +80,8 @@ SOURCES: tuple[str, ...] = (DIRECT, PROPAGATED, ANALYTIC)
 
 #: same relative margin as certify_p1's floor test
 _FLOOR_MARGIN = 1e-12
-#: solver="auto": Gurobi's time limit before SCIP takes over [s]
-AUTO_FIRST_S = 1.0
+#: solver="auto": Gurobi's limit before SCIP takes over [work units, about 1-3 CPU s each]
+AUTO_FIRST_S = 0.3
 
 
 @dataclass(frozen=True)
@@ -403,7 +403,7 @@ def gurobi_available() -> bool:
 
 
 def _certify_point(prob, i, gap, time_limit_s, warm, loss, solver):
-    """One certificate at local point i. ``"auto"``: Gurobi with a limit of
+    """One certificate at local point i. ``"auto"``: Gurobi with a work limit of
     :data:`AUTO_FIRST_S` (at most ``time_limit_s``) where gurobipy is installed, then,
     if that did not reach the gap, SCIP with ``time_limit_s``, warm-started from Gurobi's
     verified design; the two brackets are combined by :func:`~.global_gurobi.combine`
