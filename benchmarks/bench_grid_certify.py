@@ -11,6 +11,9 @@ Modes (``python benchmarks/bench_grid_certify.py MODE``):
            starts for all three. Prints certified points per CPU second of this process
            (the solvers run in it; ``time.process_time``, robust to a shared machine's
            load) and the counts; ``--solver``: the solver of the two certify_grid runs.
+``sample`` ``--sample N`` lines of the default grid at random (``--seed``), the grid
+           machinery alone (``--solver``, ``--time-limit``): CPU time per line, counts,
+           and the whole grid extrapolated.
 ``grid``   the report's main grid (20 x 20 x 5; ``--fast``: the CI grid) swept with
            certification exactly as ``csc report`` does it (``--workers``: a local Dask
            cluster); prints the wall time, the counts by status and source, and the
@@ -79,6 +82,34 @@ def lines(spec: list[str], limit: float, solver: str) -> None:
     print(f"load average {os.getloadavg()}")
 
 
+def sample(n: int, seed: int, limit: float, solver: str) -> None:
+    """``n`` lines of the default grid drawn at random (``seed``), certified by the grid
+    machinery alone; the CPU time per line, the counts, and the whole grid's certification
+    CPU time extrapolated (mean per line x 100 lines)."""
+    import numpy as np
+
+    axes = default_grids(False).main
+    pairs = [(d, r) for d in axes["network.d_max_s"] for r in axes["sensing.bits"]]
+    pick = np.random.default_rng(seed).choice(len(pairs), size=n, replace=False)
+    cpu, counts, ran = [], {}, 0
+    for k in sorted(pick):
+        d, r = pairs[k]
+        prob, de = _line(d, r)
+        des = [Design(x.gain, x.w_u, x.w_d, "DE") if x.feasible else None for x in de]
+        c0 = time.process_time()
+        g = certify_grid(prob, gap=GAP, time_limit_s=limit, designs=des, solver=solver)
+        cpu.append(time.process_time() - c0)
+        ran += g.direct
+        for st, v in g.stats["counts"].items():
+            counts[st] = counts.get(st, 0) + v
+        print(f"D={d:g} r={r}: {cpu[-1]:6.1f} s CPU, certificates {g.direct:2d}, "
+              f"{g.stats['counts']}", flush=True)
+    m = float(np.mean(cpu))
+    print(f"{n} lines, solver {solver}, limit {limit:g}: {sum(cpu):.1f} s CPU, counts {counts}, "
+          f"certificates run {ran}; whole grid ~{100 * m:.0f} CPU s (~{50 * m:.0f} s on 2 "
+          f"free cores); load {os.getloadavg()}")
+
+
 def grid(workers: int | None, fast: bool, limit: float, solver: str) -> None:
     from csc_analysis.report.build import main_options
     from csc_analysis.sweep import make_grid, run_sweep
@@ -120,7 +151,9 @@ def solvers(points: list[str], limit: float) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("mode", choices=("lines", "grid", "solvers"))
+    p.add_argument("mode", choices=("lines", "sample", "grid", "solvers"))
+    p.add_argument("--sample", type=int, default=10, help="sample: how many lines")
+    p.add_argument("--seed", type=int, default=0)
     p.add_argument("--lines", nargs="*", default=["0.1,4", "0.1,6", "0.08,6", "0.06,8"])
     p.add_argument("--points", nargs="*", default=["0.998871,0.1,4", "0.999,0.1,6",
                                                     "0.9995,0.08,4", "0.9999,0.07,8",
@@ -133,6 +166,8 @@ def main() -> None:
     print(f"load average {os.getloadavg()}")
     if a.mode == "lines":
         lines(a.lines, a.time_limit, a.solver)
+    elif a.mode == "sample":
+        sample(a.sample, a.seed, a.time_limit, a.solver)
     elif a.mode == "grid":
         grid(a.workers, a.fast, a.time_limit, a.solver)
     else:

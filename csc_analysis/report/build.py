@@ -113,9 +113,12 @@ GAIN_BRANCH_FULL = 256
 GAIN_BRANCH_FAST = 4
 
 
-#: the certified main grid (full mode): gap, time limit per certificate [s], solver
+#: the certified main grid (full mode): gap, limit per certificate [s of CPU time; SCIP's,
+#: after at most 0.3 of Gurobi's work units with "auto"], solver. 2 s, not 5 s: at the hard
+#: points (high loss, r >= 6) the extra 3 s rarely close the gap, and 2,000 points must fit
+#: the report's 10 minutes (benchmarks/README.md)
 CERTIFY_GAP = 1e-3
-CERTIFY_TIME_LIMIT_S = 5.0
+CERTIFY_TIME_LIMIT_S = 2.0
 CERTIFY_SOLVER = "auto"
 
 
