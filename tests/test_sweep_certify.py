@@ -186,6 +186,7 @@ def test_certify_options_from_toml_and_cli(tmp_path, capsys):
     got = json.loads(capsys.readouterr().out)
     assert got["certified"] == {"optimal": 1, "infeasible": 1, "time_limit": 0, "error": 0}
     for bad in (["--certify", "--certify-gap", "2"], ["--certify-gap", "0.1"],
+                ["--solver", "gurobi"],
                 ["--certify", "--certify-time-limit", "-1"]):
         out = tmp_path / "bad"
         assert main(["sweep", "--axis", "control.rho=0.999", "--out", str(out), *bad]) == 2
