@@ -74,7 +74,7 @@ NO_FEASIBLE = "no feasible design"
 
 #: status code (index into bounds.global_opt.STATUSES) -> (marker, face, edge, gid, label)
 MARKS = {
-    0: ("o", "white", "black", "mark-optimal", "certified optimal (global solver, SCIP)"),
+    0: ("o", "white", "black", "mark-optimal", "certified optimal (global solver)"),
     2: ("^", "white", "black", "mark-time_limit",
         "global solver: time limit (valid bracket, wider)"),
     1: ("X", "black", "white", "mark-infeasible", "certified infeasible (global solver)"),

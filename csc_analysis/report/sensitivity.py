@@ -35,7 +35,7 @@ def _fig(ds, spec: MapSpec, out: Path, name: str) -> Figure:
                  + f"; {spec.unmarked}.")
         read = read.rstrip(".") + ". " + marks_text(ds, spec) + "."
     elif spec.marks is not None:
-        text += (" Markers: the certified sub-grid (global solver, SCIP; its lower bound "
+        text += (" Markers: the certified sub-grid (global solver; its lower bound "
                  "holds for any design at the cell): " + "; ".join(
                      f"{MARKER_NAMES[m[0]]} = {m[4]}" for m in MARKS.values())
                  + f"; {UNMARKED}.")
