@@ -436,7 +436,7 @@ def heatmap(ds: xr.Dataset, spec: MapSpec, out: str | Path | None = None):
                          f"({CONSTRAINT_LABELS[CONSTRAINTS[c]]})") for c in used] + handles
     if handles:
         fig.legend(handles=handles, loc="outside lower center",
-                   ncol=min(len(handles), 3 if spec.marks is not None else 4),
+                   ncol=min(len(handles), 2 if spec.marks is not None else 4),
                    fontsize=7, frameon=False)
     title = spec.title or spec.variable
     if fixed:

@@ -207,8 +207,8 @@ def certified_maps(main: xr.Dataset, certified: xr.Dataset | None, dmax: str, rh
         de_gap = np.where(de_feas & np.isfinite(lo), (cost - lo) / cost, np.nan)
     whole = bool(np.isfinite(st.values[main["done"].values]).all())
     codes = (2, 3) if whole else None
-    unmarked = ("unmarked: certified optimal (verified bracket within the gap) or "
-                "certified infeasible" if whole else "unmarked: not certified (DE's J)")
+    unmarked = ("unmarked: certified optimal or infeasible" if whole else
+                "unmarked: not certified (DE's J)")
     ds = main.assign(optimum_cost=(dims, best, _OPTIMUM_ATTRS),
                      feasible=(dims, (de_feas | has_up).astype(float),
                                main["feasible"].attrs),
