@@ -70,6 +70,7 @@ ERROR = "error"              # something failed; ``reason`` says what
 STATUSES: tuple[str, ...] = (OPTIMAL, INFEASIBLE, TIME_LIMIT, ERROR)
 
 LOWER_MARGIN = 1e-9     # relative margin taken off SCIP's dual bound
+PULL_VIOLATION = 1e-6   # scaled violation below which verify_design pulls a point inside
 SOLVER_NAME = "SCIP"
 
 
@@ -198,6 +199,19 @@ def _verified(prob: P1Problem, gain, w_u: float, w_d: float):
     return ev, ok
 
 
+def _verified_batch(prob: P1Problem, gains, w_u: float, w_d: float):
+    """:func:`_verified` for gains (P, m, n) in one evaluation: (evaluation, ok (P,))."""
+    gains = np.asarray(gains, float)
+    ev = _evaluate(prob, gains, w_u, w_d)
+    ok = ev.feasible[0] & np.all(np.abs(gains) <= prob.gain_bound, axis=(1, 2))
+    if uses_mean_square(prob.stability):
+        eps = np.clip(ev.packet_loss[0], 0.0, 1.0)
+        for j in np.flatnonzero(ok):
+            ok[j] = lyapunov_certificate(prob.a_tilde, prob.b_tilde, gains[j], float(eps[j]),
+                                         float(prob.rho[0])).certified
+    return ev, ok
+
+
 def verify_design(prob: P1Problem, gain, w_u: float, w_d: float, anchors=(),
                   iterations: int = 60):
     """Re-evaluate ``gain`` at the split (w_u, w_d) with :func:`evaluate_designs`; if it
@@ -215,18 +229,26 @@ def verify_design(prob: P1Problem, gain, w_u: float, w_d: float, anchors=(),
     ev, ok = _verified(prob, k, w_u, w_d)
     if ok:
         return k, float(ev.cost[0, 0]), float(ev.packet_loss[0, 0]), "as given"
-    pulled = _pull_inside(prob, k, w_u, w_d)
+    # a point a feasibility tolerance outside (or failing only the Lyapunov check) is
+    # pulled inside first: the nearest feasible anchor there is
+    near = float(np.nan_to_num(ev.violation[0, 0], nan=np.inf)) < PULL_VIOLATION
+    pulled = _pull_inside(prob, k, w_u, w_d) if near else None
     for a in [*([] if pulled is None else [pulled]), *anchors]:
         a = np.asarray(a, float).reshape(k.shape)
         if not _verified(prob, a, w_u, w_d)[1]:
             continue
         lo, hi = 0.0, 1.0  # lo: feasible fraction towards k
-        for _ in range(iterations):
-            mid = 0.5 * (lo + hi)
-            if _verified(prob, a + mid * (k - a), w_u, w_d)[1]:
-                lo = mid
+        # bisection, 31 fractions per batched evaluation: each round divides the bracket
+        # by 32 (as 5 halvings), so ceil(iterations / 5) rounds match ``iterations`` halvings
+        for _ in range(-(-iterations // 5)):
+            fr = lo + (hi - lo) * np.arange(1, 32) / 32.0
+            _, ok_fr = _verified_batch(prob, a[None] + fr[:, None, None] * (k - a)[None],
+                                       w_u, w_d)
+            bad = np.flatnonzero(~ok_fr)
+            if bad.size:
+                lo, hi = (float(fr[bad[0] - 1]) if bad[0] > 0 else lo), float(fr[bad[0]])
             else:
-                hi = mid
+                lo = float(fr[-1])
         kk = a + lo * (k - a)
         e, ok = _verified(prob, kk, w_u, w_d)
         if ok:
@@ -273,7 +295,8 @@ def _check_args(gap, time_limit_s):
 
 def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 60.0,
                warm_start=None, instance: int = 0, cross_check: bool = True,
-               formulation: Formulation = DEFAULT_FORMULATION) -> CertifyResult:
+               formulation: Formulation = DEFAULT_FORMULATION,
+               loss: ReachableLoss | None = None, solver: str = "scip") -> CertifyResult:
     """Bracket the global optimum of P1 for one instance (module docstring).
 
     Parameters
@@ -291,6 +314,10 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
     cross_check : compare ``lower`` with the convex bound of
         :func:`~csc_analysis.bounds.lower_bound.p1_lower_bound` (``checks``).
     formulation : which formulation tricks to use (benchmarks).
+    loss : :func:`~.loss_reduction.reachable_loss` of this instance, when the caller has
+        it (it does not depend on rho: :mod:`.grid_certify` shares it along a line of rho).
+    solver : ``"scip"`` (default), ``"gurobi"`` or ``"both"`` (:mod:`.global_gurobi`:
+        the same reduced model on Gurobi; ``both`` requires the two brackets to overlap).
 
     Raises
     ------
@@ -301,6 +328,15 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
     gap, time_limit_s = _check_args(gap, time_limit_s)
     if not isinstance(problem, P1Problem):
         raise InvalidArgumentError(f"problem must be a P1Problem, got {type(problem).__name__}")
+    if solver != "scip":
+        if problem.stability != "theorem4":
+            raise InvalidArgumentError(f"solver {solver!r} covers the stability condition "
+                                       f"'theorem4' only (its model has no mean-square block); "
+                                       f"got {problem.stability!r}: use solver 'scip'")
+        from .global_gurobi import certify_other
+        return certify_other(solver, problem, gap=gap, time_limit_s=time_limit_s,
+                             warm_start=warm_start, instance=instance, cross_check=cross_check,
+                             loss=loss)
     prob = problem.instance(instance) if problem.n_instances > 1 else problem
     t0 = time.perf_counter()
     tol = {"gap": gap, "solver_gap": gap / 2, "lower_margin": LOWER_MARGIN,
@@ -313,7 +349,8 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
         return _result(ERROR, prob, t0, tol, None, solver="unavailable", solver_status="",
                        reason=f"PySCIPOpt is not installed ({exc})")
     deadline = t0 + time_limit_s
-    loss = reachable_loss(prob, deadline=t0 + 0.5 * time_limit_s)
+    loss = (reachable_loss(prob, deadline=t0 + 0.5 * time_limit_s) if loss is None
+            else loss)
     if loss.status == UNREACHABLE:
         return _result(INFEASIBLE, prob, t0, tol, loss, lower=np.inf, solver=solver,
                        solver_status="not run", reason=f"no feasible bandwidth split: "
