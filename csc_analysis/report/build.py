@@ -104,7 +104,9 @@ def stability(ctx: ReportContext) -> Section:
     from .stability import stability_section
 
     with phase("designs that converge (SCIP, Monte Carlo)", ctx.progress):
-        return stability_section(ctx.scenario, ctx.out, ctx.fast, ctx.progress)
+        return stability_section(ctx.scenario, ctx.out, ctx.fast, ctx.progress, main=ctx.main,
+                                 sweep_kw={"workers": ctx.workers, "scheduler": ctx.scheduler,
+                                           "progress": ctx.progress})
 
 
 def fleet(ctx: ReportContext) -> Section:

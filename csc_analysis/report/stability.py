@@ -60,9 +60,12 @@ def _cached_variants(sc: Scenario, store: Path, limit: float) -> dict[str, Varia
     return out
 
 
-def stability_section(sc: Scenario, out: Path, fast: bool, progress: bool) -> Section:
+def stability_section(sc: Scenario, out: Path, fast: bool, progress: bool, main=None,
+                      sweep_kw: dict | None = None) -> Section:
     """The section (module docstring); figures in ``out/figures``, data in
-    ``out/stability``."""
+    ``out/stability``. ``main``: the report's main sweep (its grid is swept again for the
+    mean_square and both problems, with ``sweep_kw`` for :func:`~csc_analysis.sweep.run_sweep`,
+    and mapped beside it); None: the headline points only."""
     from .convergence import side_by_side_caption, side_by_side_figure
 
     t0 = time.perf_counter()
@@ -126,6 +129,23 @@ def stability_section(sc: Scenario, out: Path, fast: bool, progress: bool) -> Se
              "matrix (Cholesky). Floor: the stationary E[X'QX] of the loop with white "
              "quantization noise (simulate.floor); the tail is the Monte-Carlo level of the "
              "last 20 % of the steps with the paper's deterministic quantizer.</p>")
+    if main is not None:
+        runs = run_variant_sweeps(main, sc, out, fast, sweep_kw or {})
+        map_figs, summary = variant_maps(main, runs, out)
+        figures += map_figs
+        map_text = maps_findings(summary)
+        findings = findings[:2] + map_text if len(findings) + len(map_text) > 4 else \
+            findings + map_text
+        data["grid"] = summary
+        t = summary["theorem4_cost"]
+        c = summary["converging"]
+        if np.isfinite(t["median"]):
+            heads.append((f"Over the default grid the certified optimum with the exact "
+                          f"mean-square condition converges at {c['mean_square'][0]} of its "
+                          f"{c['mean_square'][1]} feasible cells, P1's at {c['theorem4'][0]} "
+                          f"of {c['theorem4'][1]}; Theorem 4 costs a median "
+                          f"{t['median']:+.1%} (from {t['min']:+.1%} to {t['max']:+.1%}).",
+                          "fig-theorem4_cost_rho_dmax"))
     data["headlines"] = heads
     return Section("stability", "Designs that converge", findings=tuple(findings), body=body,
                    figures=tuple(figures), seconds=time.perf_counter() - t0, data=data)
@@ -165,3 +185,139 @@ def _reading(variants, dithered, plain) -> str:
                      f"{d.tail_mean:.3g} against the floor {d.floor:.3g} with dither, "
                      f"{p.tail_mean / d.floor:.2f} x the floor with the paper's quantizer")
     return "; ".join(parts) + "."
+
+
+# -- the default grid: the certified optimum of mean_square and both beside P1's -------------
+
+_RATIO_ATTRS = {"units": "1", "kind": "bound", "long_name": (
+    "what Theorem 4 costs, J(theorem4) / J(mean_square) - 1, of the two problems' verified "
+    "designs at the cell (each an upper bound on its J*, within the certified gap of it where "
+    "certified; positive: P1c makes the design dearer)")}
+_BOTH_ATTRS = {"units": "1", "kind": "bound", "long_name": (
+    "what convergence adds to P1, J(both) / J(theorem4) - 1, of the verified designs at the "
+    "cell; J*(both) >= J*(theorem4) always, so negative values are the heuristics' error")}
+_MS_ATTRS = {"units": "1", "kind": "bound", "long_name": (
+    "J of the mean_square problem's certified optimum (its verified design; an upper bound "
+    "on J*, within the certified gap of it)")}
+
+
+def variant_options(fast: bool, certify: bool, stability: str) -> dict:
+    """The ``[sweep]`` options of a variant's sweep over the main grid: DE, the bounds that
+    hold for it (the gain branch only where the problem has P1c) and, with ``certify``,
+    the certified bracket (bounds.grid_certify, SCIP: Gurobi's model has no mean-square
+    block)."""
+    from .build import CERTIFY_GAP, CERTIFY_TIME_LIMIT_S, GAIN_BRANCH_FAST, GAIN_BRANCH_FULL
+
+    opts = {"name": f"report-{stability.replace('_', '-')}", "chunk_size": 32,
+            "gain_branch_nodes": 0 if stability == "mean_square" else
+            (GAIN_BRANCH_FAST if fast else GAIN_BRANCH_FULL)}
+    if certify:
+        opts |= {"certify": True, "certify_gap": CERTIFY_GAP,
+                 "certify_time_limit_s": CERTIFY_TIME_LIMIT_S, "certify_solver": "scip"}
+    return opts
+
+
+def optimum_cost(ds) -> np.ndarray:
+    """J of the best verified design at each cell: the certificate's upper end where the
+    sweep certified, the DE design's J where it is feasible; inf where neither."""
+    cost = np.where(ds["feasible"].values > 0.5, ds["cost"].values, np.inf)
+    if "certified_upper_bound" in ds:
+        up = ds["certified_upper_bound"].values
+        cost = np.fmin(cost, np.where(np.isfinite(up), up, np.inf))
+    return cost
+
+
+def run_variant_sweeps(main, sc: Scenario, out: Path, fast: bool, kw: dict) -> dict:
+    """The main grid's axes swept with ``control.stability`` = mean_square (certified) and
+    both (DE; its lower end is P1's certified bound at the cell, which bounds it)."""
+    from ..sweep import make_grid, run_sweep
+
+    grid = json.loads(main.attrs["grid"])
+    axes = {a["name"]: a["values"] for a in grid["axes"]}
+    runs = {}
+    for st, certify in (("mean_square", True), ("both", False)):
+        base = sc.with_overrides({"control.stability": st})
+        runs[st] = run_sweep(make_grid(axes, base, variant_options(fast, certify, st)),
+                             out / "sweeps" / st, **kw).dataset
+    return runs
+
+
+def variant_maps(main, runs: dict, out: Path) -> tuple[list[Figure], dict]:
+    """The maps of the default grid: J*(mean_square), what Theorem 4 costs, what both
+    adds; and the summary (shares of converging designs, ranges)."""
+    from .maps import MapSpec
+    from .sensitivity import _fig
+
+    rho, dmax, bits = "control.rho", "network.d_max_s", "sensing.bits"
+    dims = main["cost"].dims
+    ms, both = (runs[k].transpose(*dims, ...) for k in ("mean_square", "both"))
+    j_t4, j_ms, j_both = optimum_cost(main), optimum_cost(ms), optimum_cost(both)
+    ok_ratio = np.isfinite(j_t4) & np.isfinite(j_ms)
+    ok_both = np.isfinite(j_t4) & np.isfinite(j_both)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(ok_ratio, j_t4 / j_ms - 1.0, np.nan)
+        extra = np.where(ok_both, j_both / j_t4 - 1.0, np.nan)
+    ds_ms = ms.assign(ms_optimum_cost=(dims, np.where(np.isfinite(j_ms), j_ms, np.nan),
+                                       _MS_ATTRS),
+                      feasible=(dims, np.isfinite(j_ms).astype(float)))
+    ds_ratio = ms.assign(theorem4_cost=(dims, ratio, _RATIO_ATTRS),
+                         feasible=(dims, ok_ratio.astype(float)))
+    ds_both = both.assign(both_extra_cost=(dims, extra, _BOTH_ATTRS),
+                          feasible=(dims, ok_both.astype(float)))
+    figs = [
+        _fig(ds_ms, MapSpec("ms_optimum_cost", dmax, rho, bits, log=True, clip_outliers=True,
+                            title="J* with the exact mean-square condition (certified "
+                                  "optimum's design), log colour scale"),
+             out, "ms_optimum_rho_dmax"),
+        _fig(ds_ratio, MapSpec("theorem4_cost", dmax, rho, bits, threshold=0.0,
+                               title="What Theorem 4 costs: J(theorem4)/J(mean_square) - 1"),
+             out, "theorem4_cost_rho_dmax"),
+        _fig(ds_both, MapSpec("both_extra_cost", dmax, rho, bits, threshold=0.01,
+                              title="What convergence adds to P1: J(both)/J(theorem4) - 1"),
+             out, "both_extra_rho_dmax"),
+    ]
+
+    def converging(ds, cost):
+        has = np.isfinite(cost)
+        rate = ds["ms_rate"].values
+        return int(np.sum(has & (rate < 1.0))), int(np.sum(has))
+
+    r = ratio[np.isfinite(ratio)]
+    e = extra[np.isfinite(extra)]
+    cert = ms["certified_status"].values if "certified_status" in ms else np.array([])
+    summary = {
+        "cells": int(ratio.size),
+        "converging": {"theorem4": converging(main, j_t4),
+                       "mean_square": converging(ms, j_ms), "both": converging(both, j_both)},
+        "theorem4_cost": {"min": float(r.min()) if r.size else np.nan,
+                          "median": float(np.median(r)) if r.size else np.nan,
+                          "max": float(r.max()) if r.size else np.nan,
+                          "negative": int(np.sum(r < 0))},
+        "both_extra": {"median": float(np.median(e)) if e.size else np.nan,
+                       "max": float(e.max()) if e.size else np.nan},
+        "mean_square_certified": {"optimal": int(np.sum(cert == 0)),
+                                  "time_limit": int(np.sum(cert == 2)),
+                                  "infeasible": int(np.sum(cert == 1)),
+                                  "error": int(np.sum(cert == 3))},
+        "mean_square_feasible": int(np.isfinite(j_ms).sum()),
+        "theorem4_feasible": int(np.isfinite(j_t4).sum()),
+    }
+    return figs, summary
+
+
+def maps_findings(s: dict) -> list[str]:
+    """Sentences from :func:`variant_maps`' summary."""
+    c, t = s["converging"], s["theorem4_cost"]
+    out = [f"Over the default grid ({s['cells']} cells) the exact mean-square condition is "
+           f"feasible at {s['mean_square_feasible']} cells (certified: "
+           f"{s['mean_square_certified']['optimal']} optimal, "
+           f"{s['mean_square_certified']['time_limit']} on the time limit), P1 at "
+           f"{s['theorem4_feasible']}; the designs converge at {c['theorem4'][0]} of "
+           f"{c['theorem4'][1]} P1 cells, {c['mean_square'][0]} of {c['mean_square'][1]} "
+           f"mean-square cells and {c['both'][0]} of {c['both'][1]} cells of both."]
+    if np.isfinite(t["median"]):
+        out.append(f"Where both are feasible, Theorem 4 costs {t['min']:+.1%} to "
+                   f"{t['max']:+.1%} (median {t['median']:+.1%}; negative at "
+                   f"{t['negative']} cells); adding convergence to P1 costs a median "
+                   f"{s['both_extra']['median']:+.2%} (at most {s['both_extra']['max']:+.2%}).")
+    return out
