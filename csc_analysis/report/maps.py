@@ -60,8 +60,8 @@ VARIABLE_LABELS = {
     "optimum_cost": "J of the certified optimum's design [1]",
     "de_certified_gap": "DE's certified gap (J_DE-lower)/J_DE [1]",
     "ms_optimum_cost": "J* with the exact mean-square condition [1]",
-    "theorem4_cost": "what Theorem 4 costs, J(theorem4)/J(mean_square) - 1 [1]",
-    "both_extra_cost": "what convergence adds, J(both)/J(theorem4) - 1 [1]",
+    "theorem4_cost": "J(theorem4)/J(mean_square) - 1 [1]",
+    "both_extra_cost": "J(both)/J(theorem4) - 1 [1]",
 }
 
 #: the thresholds that decide something: rate 1 (mean-square stability), loss 0.5, gap 1 %
