@@ -202,15 +202,16 @@ _MS_ATTRS = {"units": "1", "kind": "bound", "long_name": (
 
 
 def variant_options(fast: bool, certify: bool, stability: str) -> dict:
-    """The ``[sweep]`` options of a variant's sweep over the main grid: DE, the bounds that
-    hold for it (the gain branch only where the problem has P1c) and, with ``certify``,
+    """The ``[sweep]`` options of a variant's sweep over the main grid: DE, the convex
+    bounds that hold for it (without the gain branch) and, with ``certify``,
     the certified bracket (bounds.grid_certify, SCIP: Gurobi's model has no mean-square
     block)."""
-    from .build import CERTIFY_GAP, CERTIFY_TIME_LIMIT_S, GAIN_BRANCH_FAST, GAIN_BRANCH_FULL
+    from .build import CERTIFY_GAP, CERTIFY_TIME_LIMIT_S
 
+    # no gain branch: mean_square has no P1c for it, and both's lower end on the maps is
+    # P1's certified bound at the cell (it bounds both), not the sweep's own
     opts = {"name": f"report-{stability.replace('_', '-')}", "chunk_size": 32,
-            "gain_branch_nodes": 0 if stability == "mean_square" else
-            (GAIN_BRANCH_FAST if fast else GAIN_BRANCH_FULL)}
+            "gain_branch_nodes": 0}
     if certify:
         opts |= {"certify": True, "certify_gap": CERTIFY_GAP,
                  "certify_time_limit_s": CERTIFY_TIME_LIMIT_S, "certify_solver": "scip"}
