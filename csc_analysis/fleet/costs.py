@@ -32,12 +32,19 @@ Facts used (each derived here):
    Sinopoli et al., IEEE TAC 2004, for eps below the critical loss). So
    ``p_lower[k] = (1-d) p_upper[k]`` with the smallest d in (1e-10, ..., 1e-2) for which
    ``g(p_lower) - p_lower`` is checked PSD in numpy.
-4. **Critical loss.** No static gain stabilises the loop when eps exceeds the largest
-   tolerable loss at rate 1 (:func:`csc_analysis.bounds.lmi.max_tolerable_loss` with
-   rho = 1; its upper end is certified: analytic for one input, solver claim + numpy dual
-   check otherwise). Above that upper end the cost is +inf; between the grid's last point
-   and it, the upper end of the bracket is +inf (not established) and the lower end stays
-   finite.
+4. **Critical loss** (:func:`critical_loss`). For one input it is analytic on both ends:
+   (A~, B~) with i.i.d. input delivery is mean-square stabilisable iff ``eps prod |z|^2 <
+   1`` over the controllable eigenvalues with ``|z| >= 1`` and no uncontrollable eigenvalue
+   has ``|z| >= 1`` (Elia, Systems & Control Letters 54, 2005; tight for a single input,
+   :mod:`csc_analysis.bounds.lmi`), so ``eps_c = 1 / prod |z|^2`` (1 for the AGV, whose
+   A~ has eigenvalues 1, 1, 0.2) and the grid runs up to it. (An unpolished LMI bisection
+   put the lower end at 0.99915 there, and every loss above it was treated as unservable,
+   overstating the least need of a loop at the edge of service.) For several inputs the
+   bracket of :func:`csc_analysis.bounds.lmi.max_tolerable_loss` at rho = 1 (upper end:
+   solver claim + numpy dual check). Above the upper end the cost is +inf; between the
+   grid's last point and it, the upper end of the bracket is +inf (not established) and
+   the lower end stays finite. Every grid point's cost is established by its own gain
+   (facts 2-3), so the critical loss only decides how far the grid reaches.
 """
 
 from __future__ import annotations
@@ -47,7 +54,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from ..bounds.lmi import max_tolerable_loss
+from ..bounds.lmi import _eigen_split, max_tolerable_loss
 from ..validation import check_positive_int
 
 #: shrink factors tried for the lower end (fact 3 of the module docstring)
@@ -241,9 +248,31 @@ def _lower(p_up, a, b, q, r, eps):
     return None
 
 
+def critical_loss(a_tilde, b_tilde) -> tuple[tuple[float, float], str]:
+    """Certified bracket ``(lower, upper)`` of the critical loss of (A~, B~) at rate 1 and
+    its source (fact 4 of the module docstring): analytic for one input (lower = upper =
+    ``1 / prod_{|z| >= 1} |z|^2`` over the controllable eigenvalues, 0 with an
+    uncontrollable ``|z| >= 1``, 1 when A~ is Schur), else the LMI bisection's bracket."""
+    a = np.asarray(a_tilde, float)
+    b = np.asarray(b_tilde, float)
+    if b.shape[1] == 1:
+        ctrl, unctrl = _eigen_split(a, b)
+        if unctrl.size and float(unctrl.max()) >= 1.0:
+            return (0.0, 0.0), "analytic: uncontrollable eigenvalue |z| >= 1"
+        big = ctrl[ctrl >= 1.0]
+        e = 1.0 / float(np.prod(big)) if big.size else 1.0
+        return (e, e), "analytic: Elia (2005), single input"
+    crit = max_tolerable_loss(a, b, 1.0, polish=False)
+    c_lo, c_hi = crit.loss_interval
+    c_lo = 0.0 if not np.isfinite(c_lo) else float(c_lo)
+    c_hi = 0.0 if not np.isfinite(c_hi) else float(c_hi)
+    return (c_lo, c_hi), f"LMI bisection at rho = 1 ({crit.upper_source})"
+
+
 def loss_grid(top: float, points: int) -> np.ndarray:
-    """``e_k = top (1 - exp(-s_k))``, s uniform on [0, ln 1e4]: dense where c(eps) is steep."""
-    s = np.linspace(0.0, np.log(1e4), points)
+    """``e_k = top (1 - exp(-s_k))``, s uniform on [0, ln 1e6]: dense where c(eps) is
+    steep (the last point is 1e-6 of ``top`` below it)."""
+    s = np.linspace(0.0, np.log(1e6), points)
     return top * -np.expm1(-s)
 
 
@@ -259,10 +288,7 @@ def cost_table(a_tilde, b_tilde, q, r, *, points: int = 512) -> CostTable:
     b = np.asarray(b_tilde, float)
     q = np.asarray(q, float)
     r = np.atleast_2d(np.asarray(r, float))
-    crit = max_tolerable_loss(a, b, 1.0, polish=False)
-    c_lo, c_hi = crit.loss_interval
-    c_lo = 0.0 if not np.isfinite(c_lo) else float(c_lo)
-    c_hi = 0.0 if not np.isfinite(c_hi) else float(c_hi)
+    (c_lo, c_hi), _ = critical_loss(a, b)
     losses = loss_grid(c_lo, points) if c_lo > 0 else np.zeros(1)
     pl, pu, ks, es = [], [], [], []
     reason = "grid complete"

@@ -10,12 +10,24 @@ For the loss-aware design the cost depends on the split only through the loss:
 **Monotone (derived).** A split feasible at W is feasible at every W' > W (the budget is an
 inequality), so eps* and hence V are non-increasing in W.
 
-**Convexity (derived where it holds, checked on the curve).** With the derived closed form
-of Theorem 1, ``mu_i(W_i) = ln(SNR_i beta_i (theta_i W_i / ln 2 - 1)) - 1/(SNR_i beta_i)``
-is concave and increasing; eps_c is decreasing in each mu but jointly convex in (mu_u,
-mu_d) only at moderate loss (not at high loss, see :mod:`csc_analysis.bounds.bandwidth`), and
-c is convex only empirically. So convexity of V is not guaranteed: :func:`convexity_report`
-checks it on each curve, and :mod:`.allocate` stays correct without it.
+**Capacity variant.** ``exact`` (the default, :data:`DEFAULT_VARIANT`): Theorem 1's
+effective capacity without the approximation ``E_a(x) ~ E_a(0)``, ``mu = theta C =
+-ln(x e^x E_a(x))`` with ``a = theta W / ln 2``, ``x = 1/(SNR beta)``
+(:func:`csc_analysis.model.special.log_rayleigh_attenuation`), defined for every W > 0.
+A fleet's far loops sit at SNRs (-9 dB in the report's cell) where the closed form's
+``-1/(SNR beta)`` term -- an artefact of that approximation -- makes C several times too
+small (68 against 465 bit/s at -9/-6 dB, 3 MHz each). ``derived``: the closed form
+``mu = ln(SNR beta (a - 1)) - 1/(SNR beta)`` (domain a > 1), as the paper sizes a loop.
+Both are increasing in W and concave (exact: ``ln E[exp(-a ln(1 + SNR gamma^2))]`` is a
+cumulant generating function in a, hence convex), which is all the bracket below uses;
+and ``mu_exact >= mu_derived`` (``E_a(x) <= E_a(0)``), so the derived least need is an
+upper end for the exact one (:func:`min_total_bandwidth`).
+
+**Convexity (derived where it holds, checked on the curve).** mu_i(W_i) is concave and
+increasing; eps_c is decreasing in each mu but jointly convex in (mu_u, mu_d) only at
+moderate loss (not at high loss, see :mod:`csc_analysis.bounds.bandwidth`), and c is convex
+only empirically. So convexity of V is not guaranteed: :func:`convexity_report` checks it
+on each curve, and :mod:`.allocate` stays correct without it.
 
 **The split, certified (vectorised over (loop, W) pairs).** On the budget line W_u ranges
 over (0, W). On an interval ``[x_a, x_b]`` of W_u, ``mu_u <= mu_u(x_b)`` and ``mu_d <=
@@ -24,7 +36,7 @@ lower bound of the loss on the whole interval; intervals on which P1b or the dom
 at those optimistic ends are infeasible throughout and are dropped. A best-first
 branch-and-bound (split the interval of least lower bound into ``branch`` parts, ``levels``
 times, all pairs at once) gives ``eps_lo <= eps* <= eps_hi``, ``eps_hi`` the exact loss of a
-feasible split (``w_u``). Only the derived closed forms are used (``exact`` is not).
+feasible split (``w_u``), for the capacity variant of the :class:`LinkArrays`.
 """
 
 from __future__ import annotations
@@ -35,8 +47,16 @@ import numpy as np
 
 from ..model.links import LN2
 from ..model.queues import _packet_loss_derived
+from ..model.special import log_rayleigh_attenuation
+from ..validation import check_choice
 from .costs import CostTable
 from .scenario import Fleet
+
+#: the capacity variants a fleet can be sized with (module docstring)
+FLEET_VARIANTS = ("exact", "derived")
+DEFAULT_VARIANT = "exact"
+#: the closed form's relative capacity error above which a loop is flagged
+CAPACITY_WARN = 1e-3
 
 
 @dataclass(frozen=True, eq=False)
@@ -50,23 +70,77 @@ class LinkArrays:
     lambda_u: np.ndarray      # [bit/s]
     c_d: np.ndarray
     d_max_s: np.ndarray
+    variant: str = DEFAULT_VARIANT   # capacity of Theorem 1: "exact" or "derived"
 
     @classmethod
-    def from_fleet(cls, fleet: Fleet) -> LinkArrays:
+    def from_fleet(cls, fleet: Fleet, variant: str = DEFAULT_VARIANT) -> LinkArrays:
+        check_choice("variant", variant, FLEET_VARIANTS)
         return cls(fleet.theta_u, fleet.theta_d, 10 ** (fleet.snr_u_db / 10) * fleet.beta_u,
                    10 ** (fleet.snr_d_db / 10) * fleet.beta_d, fleet.lambda_u, fleet.c_d,
-                   fleet.d_max_s)
+                   fleet.d_max_s, variant)
 
     def take(self, idx) -> LinkArrays:
-        return LinkArrays(*(getattr(self, f)[idx] for f in self.__dataclass_fields__))
+        return LinkArrays(*(getattr(self, f)[idx] for f in self.__dataclass_fields__
+                            if f != "variant"), self.variant)
 
 
-def _mu(w, theta, sb):
+def _mu_derived(w, theta, sb):
     """Derived Theorem 1 service rate mu = theta C [1/s]; -inf outside theta W/ln2 > 1."""
     a = theta * w / LN2
     with np.errstate(divide="ignore", invalid="ignore"):
         out = np.log(sb * (a - 1.0)) - 1.0 / sb
     return np.where(a > 1.0, out, -np.inf)
+
+
+def _mu_exact(w, theta, sb, need=None):
+    """Exact Theorem 1 service rate ``mu = theta C = -L(theta W/ln 2, 1/(SNR beta))`` [1/s]
+    (:mod:`csc_analysis.model.special`); 0 at W <= 0 (no bandwidth, no service).
+
+    With ``need`` (broadcastable, [1/s]): where the upper bound ``U = min(a ln(1 + SNR
+    beta), ln(1 + a SNR beta)) >= mu`` (Jensen, and ``(1+u)^-a >= e^{-a u}``) is below
+    ``need``, U itself is returned (the point is infeasible whatever mu is, and U is a valid
+    optimistic value for the interval bounds), sparing the special function there."""
+    a = np.asarray(theta * w / LN2, float)
+    sb = np.broadcast_to(sb, a.shape)
+    todo = a > 0
+    out = np.zeros(a.shape)
+    if need is not None:
+        with np.errstate(over="ignore", invalid="ignore"):
+            up = np.minimum(a * np.log1p(sb), np.log1p(a * sb))
+        skip = todo & (up < np.broadcast_to(need, a.shape))
+        out[skip] = up[skip]
+        todo &= ~skip
+    if todo.any():
+        out[todo] = -log_rayleigh_attenuation(a[todo], 1.0 / sb[todo])
+    return out
+
+
+def _mu(w, theta, sb, variant: str = DEFAULT_VARIANT, need=None):
+    """Service rate mu = theta C [1/s] of the capacity ``variant`` (module docstring); with
+    ``need``, values below it may be replaced by an upper bound that is also below it."""
+    return _mu_exact(w, theta, sb, need) if variant == "exact" else _mu_derived(w, theta, sb)
+
+
+def capacity_error(la: LinkArrays, w_u, w_d) -> np.ndarray:
+    """Per loop: the derived closed form's relative error against the exact capacity,
+    ``max over the two links of |C_derived - C_exact| / C_exact`` at the split (w_u, w_d)
+    [Hz]; +inf where the closed form is undefined (theta W / ln 2 <= 1), NaN where the
+    loop has no split (NaN bandwidths)."""
+    w_u = np.asarray(w_u, float)
+    w_d = np.asarray(w_d, float)
+    ok = np.isfinite(w_u) & np.isfinite(w_d) & (w_u > 0) & (w_d > 0)
+    out = np.full(w_u.shape, np.nan)
+    if not ok.any():
+        return out
+    errs = []
+    for w, th, sb in ((w_u[ok], la.theta_u[ok], la.sb_u[ok]),
+                      (w_d[ok], la.theta_d[ok], la.sb_d[ok])):
+        ex = _mu_exact(w, th, sb)
+        de = _mu_derived(w, th, sb)
+        with np.errstate(invalid="ignore"):
+            errs.append(np.where(np.isfinite(de), np.abs(de - ex) / ex, np.inf))
+    out[ok] = np.maximum(errs[0], errs[1])
+    return out
 
 
 def _down_limit(mu_u, mu_d, th_u, th_d, c_d):
@@ -79,9 +153,11 @@ def _down_limit(mu_u, mu_d, th_u, th_d, c_d):
 def _points(la: LinkArrays, w, x):
     """Exact loss at the splits (W_u = x, W_d = w - x); +inf where infeasible."""
     th_u, th_d = la.theta_u[:, None], la.theta_d[:, None]
-    mu_u = _mu(x, th_u, la.sb_u[:, None])
-    mu_d = _mu(w[:, None] - x, th_d, la.sb_d[:, None])
     lam = la.lambda_u[:, None]
+    # below these needs a point is infeasible (:func:`min_total_bandwidth`)
+    mu_u = _mu(x, th_u, la.sb_u[:, None], la.variant, need=th_u * lam)
+    mu_d = _mu(w[:, None] - x, th_d, la.sb_d[:, None], la.variant,
+               need=la.c_d[:, None] * th_d * lam)
     ok = ((mu_u > 0) & (mu_d > 0) & (mu_u / th_u >= lam)
           & (_down_limit(mu_u, mu_d, th_u, th_d, la.c_d[:, None]) >= lam))
     with np.errstate(invalid="ignore", over="ignore"):
@@ -90,12 +166,25 @@ def _points(la: LinkArrays, w, x):
     return np.where(ok, e, np.inf), mu_u, mu_d
 
 
+def split_loss(la: LinkArrays, w, w_u) -> np.ndarray:
+    """Exact loss (Theorem 2) of the given splits ``(w_u, w - w_u)`` [Hz] with the capacity
+    variant of ``la``; +inf where P1b or the domain fails, or the split is NaN."""
+    w = np.asarray(w, float)
+    x = np.asarray(w_u, float)
+    ok = np.isfinite(x) & (x > 0) & (x < w)
+    e, _, _ = _points(la, w, np.where(ok, x, 0.5 * w)[:, None])
+    return np.where(ok, e[:, 0], np.inf)
+
+
 def _interval_lb(la: LinkArrays, mu_u_a, mu_u_b, mu_d_a, mu_d_b):
     """Lower bound of the loss on intervals: mu_u_b = mu_u(x_b), mu_d_a = mu_d(W - x_a)."""
     th_u, th_d = la.theta_u[:, None], la.theta_d[:, None]
     lam = la.lambda_u[:, None]
+    # mu_u(x_a) is the least mu_u on the interval (the down limit falls with it); a value
+    # below the uplink's need may be an upper bound (:func:`_mu_exact`): use 0 there
+    mu_u_min = np.where(mu_u_a >= th_u * lam, mu_u_a, 0.0)
     ok = ((mu_u_b > 0) & (mu_d_a > 0) & (mu_u_b / th_u >= lam)
-          & (_down_limit(np.maximum(mu_u_a, 0.0), mu_d_a, th_u, th_d, la.c_d[:, None]) >= lam))
+          & (_down_limit(mu_u_min, mu_d_a, th_u, th_d, la.c_d[:, None]) >= lam))
     with np.errstate(invalid="ignore", over="ignore"):
         e = _packet_loss_derived(np.where(ok, mu_u_b, 1.0), np.where(ok, mu_d_a, 1.0),
                                  la.d_max_s[:, None])
@@ -171,12 +260,28 @@ def min_total_bandwidth(la: LinkArrays) -> np.ndarray:
     P1b needs ``C_u >= lambda_u``, i.e. ``mu_u >= theta_u lambda_u``, and the downlink
     branch then needs ``mu_d >= c_d theta_d lambda_u`` at the least C_u (in both branches of
     Theorem 3; for theta_d > theta_u the need grows with C_u, so the least total is at the
-    least C_u). Inverting mu gives ``W = ln 2 (1 + exp(mu + 1/(SNR beta)) / (SNR beta)) /
-    theta`` for each link.
+    least C_u). Derived: inverting mu gives ``W = ln 2 (1 + exp(mu + 1/(SNR beta)) / (SNR
+    beta)) / theta`` for each link. Exact: the root of ``mu_exact(W) = mu`` by geometric
+    bisection (mu_exact is increasing) between Jensen's ``mu <= a ln(1 + SNR beta)`` and the
+    derived inverse (``mu_exact >= mu_derived``); the lower end of the final bracket is
+    returned, so every total below it is certified infeasible.
     """
-    def inv(mu, th, sb):
+    def inv_derived(mu, th, sb):
         return LN2 * (1.0 + np.exp(mu + 1.0 / sb) / sb) / th
 
+    def inv_exact(mu, th, sb):
+        lo = mu / np.log1p(sb) * LN2 / th              # Jensen: mu(W) < mu below it
+        hi = np.maximum(inv_derived(mu, th, sb), lo * (1 + 1e-12))
+        for _ in range(64):
+            mid = np.sqrt(lo * hi)
+            ok = _mu_exact(mid, th, sb) >= mu
+            hi = np.where(ok, mid, hi)
+            lo = np.where(ok, lo, mid)
+            if np.all(hi - lo <= 1e-13 * hi):
+                break
+        return lo
+
+    inv = inv_exact if la.variant == "exact" else inv_derived
     mu_u = la.theta_u * la.lambda_u
     mu_d = la.c_d * la.theta_d * la.lambda_u
     return inv(mu_u, la.theta_u, la.sb_u) + inv(mu_d, la.theta_d, la.sb_d)
@@ -267,9 +372,11 @@ def _bisect_need(fleet, tables, la, w0, which: str, iters: int = 32):
 
 
 def build_curves(fleet: Fleet, tables: list[CostTable], *, points: int = 48,
-                 share_cap: float = 64.0, n_fleet: int | None = None) -> Curves:
-    """Curves of every loop on a geometric grid from its least servable total to W_0."""
-    la = LinkArrays.from_fleet(fleet)
+                 share_cap: float = 64.0, n_fleet: int | None = None,
+                 variant: str = DEFAULT_VARIANT) -> Curves:
+    """Curves of every loop on a geometric grid from its least servable total to W_0, with
+    the capacity ``variant`` (module docstring)."""
+    la = LinkArrays.from_fleet(fleet, variant)
     w0 = fleet.total_bandwidth_hz
     n = fleet.n_loops
     w_need = _bisect_need(fleet, tables, la, w0, "hi")
@@ -296,6 +403,17 @@ def build_curves(fleet: Fleet, tables: list[CostTable], *, points: int = 48,
     lo = np.maximum.accumulate(lo[:, ::-1], axis=1)[:, ::-1]
     hi = np.minimum.accumulate(hi, axis=1)  # a split for w is one for every larger total
     return Curves(w, np.minimum(lo, hi), hi, w_need, w_floor, monotone=monotone)
+
+
+def design_chunk(fleet: Fleet, tables: list[CostTable], w: np.ndarray,
+                 variant: str = DEFAULT_VARIANT):
+    """Each loop's design at its total w [Hz]: ``(w_u, loss, cost_lo, cost_hi, cap_err)``
+    -- the split of least loss (certified bracket, its upper end), the cost bracket at the
+    split's own loss (:meth:`~.costs.CostTable.exact`) and the closed form's capacity error
+    at that split (:func:`capacity_error`). One task per chunk on Dask (:mod:`.solve`)."""
+    la = LinkArrays.from_fleet(fleet, variant)
+    lo, hi, sp = loop_costs(fleet, tables, la, np.arange(fleet.n_loops), w, exact=True)
+    return sp.w_u, sp.eps_hi, lo, hi, capacity_error(la, sp.w_u, w - sp.w_u)
 
 
 def convexity_report(curves: Curves, rtol: float = 1e-9) -> np.ndarray:

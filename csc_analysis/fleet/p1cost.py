@@ -19,7 +19,8 @@ from .curves import Curves, LinkArrays, min_total_bandwidth
 from .scenario import Fleet
 
 
-def _solve(fleet: Fleet, idx: np.ndarray, w: np.ndarray, seed: int = 0):
+def _solve(fleet: Fleet, idx: np.ndarray, w: np.ndarray, seed: int = 0,
+           variant: str = "derived"):
     from ..optimize import solve_p1_batch
 
     out = [None] * idx.size
@@ -27,16 +28,17 @@ def _solve(fleet: Fleet, idx: np.ndarray, w: np.ndarray, seed: int = 0):
         sel = np.flatnonzero(fleet.group[idx] == g)
         scs = [fleet.loop_scenario(int(idx[j])).with_overrides(
             {"network.total_bandwidth_hz": float(w[j])}) for j in sel]
-        prob = P1Problem.from_scenarios(scs)
+        prob = P1Problem.from_scenarios(scs, variant)
         res = solve_p1_batch(prob, seeds=[seed] * len(scs), settings=scs[0].de)
         for j, r in zip(sel, res, strict=True):
             out[j] = r
     return out
 
 
-def p1_curves(fleet: Fleet, *, points: int = 8) -> Curves:
-    """DE curves on a geometric grid from the least feasible total (P1b, Theorem 1) to W_0."""
-    la = LinkArrays.from_fleet(fleet)
+def p1_curves(fleet: Fleet, *, points: int = 8, variant: str = "exact") -> Curves:
+    """DE curves on a geometric grid from the least feasible total (P1b, Theorem 1) to W_0
+    (P1 with Theorem 1's capacity ``variant``)."""
+    la = LinkArrays.from_fleet(fleet, variant)
     w0 = fleet.total_bandwidth_hz
     n = fleet.n_loops
     start = np.minimum(min_total_bandwidth(la) * (1 + 1e-6), w0)
@@ -44,7 +46,7 @@ def p1_curves(fleet: Fleet, *, points: int = 8) -> Curves:
     w = start[:, None] * (w0 / start[:, None]) ** g
     w[:, -1] = w0
     idx = np.repeat(np.arange(n), points)
-    res = _solve(fleet, idx, w.ravel())
+    res = _solve(fleet, idx, w.ravel(), variant=variant)
     j = np.array([r.cost if r.feasible else np.inf for r in res]).reshape(n, points)
     # min P1 is non-increasing in the budget; a DE curve that rises shows DE's suboptimality
     with np.errstate(invalid="ignore"):
@@ -57,9 +59,9 @@ def p1_curves(fleet: Fleet, *, points: int = 8) -> Curves:
                   monotone=monotone)
 
 
-def p1_designs(fleet: Fleet, w: np.ndarray):
+def p1_designs(fleet: Fleet, w: np.ndarray, variant: str = "exact"):
     """DE designs at the allocation: (w_u, loss, J, J, mean-square stable)."""
-    res = _solve(fleet, np.arange(fleet.n_loops), np.maximum(w, 1e-9))
+    res = _solve(fleet, np.arange(fleet.n_loops), np.maximum(w, 1e-9), variant=variant)
     w_u = np.array([r.w_u for r in res])
     loss = np.array([r.packet_loss for r in res])
     cost = np.array([r.cost if r.feasible else np.inf for r in res])

@@ -29,8 +29,18 @@ import numpy as np
 
 from ..validation import check_choice
 from .allocate import Allocation, allocate
+from .baselines import run_baselines
 from .costs import CostTable, cost_table
-from .curves import Curves, LinkArrays, build_curves, loop_costs
+from .curves import (
+    CAPACITY_WARN,
+    DEFAULT_VARIANT,
+    FLEET_VARIANTS,
+    Curves,
+    LinkArrays,
+    build_curves,
+    design_chunk,
+    loop_costs,
+)
 from .reduce import ChunkedCurves, chunk_facts, concat_curves
 from .scenario import Fleet
 
@@ -49,6 +59,12 @@ class SolveOptions:
     loss_points: int = 512      # loss grid of the cost tables
     gap_tol: float = 1e-2       # status "optimal" when the certified relative gap is below
     chunk: int = 2000           # loops per chunk (at most; smaller on Dask for balance)
+    #: Theorem 1's capacity: "exact" (default; a fleet goes beyond the closed form's
+    #: accuracy) or "derived" (the paper's closed form), :mod:`.curves`
+    variant: str = DEFAULT_VARIANT
+
+    def __post_init__(self) -> None:
+        check_choice("variant", self.variant, FLEET_VARIANTS)
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,6 +90,11 @@ class FleetResult:
     seconds: float
     executor: str
     baselines: dict = field(default_factory=dict)
+    variant: str = DEFAULT_VARIANT
+    #: (N,) the derived closed form's relative capacity error against the exact capacity
+    #: at each loop's split (max of the two links; NaN for unserved loops)
+    capacity_error: np.ndarray | None = None
+    warnings: tuple[str, ...] = ()
 
     @property
     def total_cost(self) -> float:
@@ -101,14 +122,16 @@ def _chunks(n: int, size: int) -> list[np.ndarray]:
     return [np.arange(i, min(n, i + size)) for i in range(0, n, size)]
 
 
-def curves_chunk(fleet: Fleet, tables: list[CostTable], points: int, n_fleet: int) -> Curves:
+def curves_chunk(fleet: Fleet, tables: list[CostTable], points: int, n_fleet: int,
+                 variant: str = DEFAULT_VARIANT) -> Curves:
     """Curves of one chunk of loops of a fleet of ``n_fleet`` loops (the unit of work on
     Dask; the result does not depend on the chunking)."""
-    return build_curves(fleet, tables, points=points, n_fleet=n_fleet)
+    return build_curves(fleet, tables, points=points, n_fleet=n_fleet, variant=variant)
 
 
 def refine_chunk(fleet: Fleet, tables: list[CostTable], curves: Curves, w_alloc: np.ndarray,
-                 seg_lo: np.ndarray, seg_hi: np.ndarray, points: int, factor: float) -> Curves:
+                 seg_lo: np.ndarray, seg_hi: np.ndarray, points: int, factor: float,
+                 variant: str = DEFAULT_VARIANT) -> Curves:
     """Merge a local grid into each loop's curve, with the costs evaluated at the split's
     own loss (:meth:`~.costs.CostTable.exact`). The grid spans ``[w/f, w f]`` around the
     allocation ``w`` and the segment ``[seg_lo, seg_hi]`` of the dual best response (the
@@ -121,7 +144,7 @@ def refine_chunk(fleet: Fleet, tables: list[CostTable], curves: Curves, w_alloc:
     hi_w = np.minimum(np.maximum(base * factor, seg_hi), w0)
     t = np.linspace(0.0, 1.0, points)[None, :]
     w = lo_w[:, None] * (hi_w / lo_w)[:, None] ** t
-    la = LinkArrays.from_fleet(fleet)
+    la = LinkArrays.from_fleet(fleet, variant)
     idx = np.repeat(np.arange(n), points)
     lo, hi, _ = loop_costs(fleet, tables, la, idx, w.ravel(), exact=True)
     ww = np.concatenate([curves.w, w], axis=1)
@@ -133,13 +156,6 @@ def refine_chunk(fleet: Fleet, tables: list[CostTable], curves: Curves, w_alloc:
     hh = np.minimum.accumulate(np.take_along_axis(hh, order, 1), axis=1)
     return Curves(ww, np.minimum(ll, hh), hh, curves.w_need, curves.w_floor, curves.kind,
                   curves.monotone)
-
-
-def design_chunk(fleet: Fleet, tables: list[CostTable], w: np.ndarray):
-    """Each loop's design at its total w: (w_u, loss, cost_lo, cost_hi)."""
-    la = LinkArrays.from_fleet(fleet)
-    lo, hi, sp = loop_costs(fleet, tables, la, np.arange(fleet.n_loops), w, exact=True)
-    return sp.w_u, sp.eps_hi, lo, hi
 
 
 def _concat(parts: list[Curves]) -> Curves:
@@ -181,11 +197,12 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
         if cost == "p1":
             from .p1cost import p1_curves
 
-            whole = p1_curves(fleet, points=min(opt.points, 8))
+            whole = p1_curves(fleet, points=min(opt.points, 8), variant=opt.variant)
             cc = ChunkedCurves(ex, ex.put([whole.take(c) for c in idx]), sizes)
         else:  # the chunks' curves stay where they are computed
-            cc = ChunkedCurves(ex, ex.keep(curves_chunk, [(fleet.take(c), tables, opt.points,
-                                                           fleet.n_loops) for c in idx]), sizes)
+            cc = ChunkedCurves(ex, ex.keep(curves_chunk, [
+                (fleet.take(c), tables, opt.points, fleet.n_loops, opt.variant) for c in idx]),
+                sizes)
         facts = cc.map(chunk_facts)
         w_need = np.concatenate([f[0] for f in facts])
         convex = np.concatenate([f[3] for f in facts])
@@ -200,6 +217,7 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
             short = need_all - w0   # +inf when some loop is out of reach (NEED_CAP)
             w, w_u, loss = np.zeros(n), nan.copy(), nan.copy()
             c_lo, c_hi, stable = np.full(n, np.inf), np.full(n, np.inf), np.zeros(n, bool)
+            cap_err = nan.copy()
             sub = None
             if served.any():  # the servable loops share W_0 at least cost (same method)
                 keep = np.flatnonzero(served)
@@ -207,14 +225,18 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
                                   _executor=ex)
                 w[keep], w_u[keep], loss[keep] = sub.w, sub.w_u, sub.loss
                 c_lo[keep], c_hi[keep], stable[keep] = sub.cost_lower, sub.cost, sub.stable
+                cap_err[keep] = sub.capacity_error
             return FleetResult(fleet, "infeasible", None if sub is None else sub.allocation,
                                w, w_u, w - w_u, loss, c_hi, c_lo, stable,
                                w_need, convex, unserved, short, curves,
-                               curves.kind, time.perf_counter() - t0, ex.name)
+                               curves.kind, time.perf_counter() - t0, ex.name,
+                               variant=opt.variant, capacity_error=cap_err,
+                               warnings=capacity_warnings(fleet, cap_err, opt.variant))
         evaluate = None
         if cost == "loss_aware":
             def evaluate(w):
-                parts = ex.map(design_chunk, [(fleet.take(c), tables, w[c]) for c in idx])
+                parts = ex.map(design_chunk, [(fleet.take(c), tables, w[c], opt.variant)
+                                              for c in idx])
                 return None, np.concatenate([p[3] for p in parts])
 
         passes = opt.refine if cost == "loss_aware" else ()
@@ -223,7 +245,7 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
         for j, (pts, fac) in enumerate(passes):
             s_lo, s_hi = alloc.extra["dual_segment"]
             refined = ChunkedCurves(ex, ex.keep(refine_chunk, [
-                (fleet.take(c), tables, h, alloc.w[c], s_lo[c], s_hi[c], pts, fac)
+                (fleet.take(c), tables, h, alloc.w[c], s_lo[c], s_hi[c], pts, fac, opt.variant)
                 for c, h in zip(idx, cc.handles, strict=True)]), sizes)
             cc.release()
             cc = refined
@@ -232,15 +254,20 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
         curves = cc.gather()   # for the result only (after the allocation)
         cc.release()
         if cost == "loss_aware":
-            parts = ex.map(design_chunk, [(fleet.take(c), tables, alloc.w[c]) for c in idx])
+            parts = ex.map(design_chunk, [(fleet.take(c), tables, alloc.w[c], opt.variant)
+                                          for c in idx])
             w_u = np.concatenate([p[0] for p in parts])
             loss = np.concatenate([p[1] for p in parts])
             c_lo = np.concatenate([p[2] for p in parts])
             c_hi = np.concatenate([p[3] for p in parts])
+            cap_err = np.concatenate([p[4] for p in parts])
         else:
+            from .curves import capacity_error
             from .p1cost import p1_designs
 
-            w_u, loss, c_lo, c_hi, p1_stable = p1_designs(fleet, alloc.w)
+            w_u, loss, c_lo, c_hi, p1_stable = p1_designs(fleet, alloc.w, variant=opt.variant)
+            cap_err = capacity_error(LinkArrays.from_fleet(fleet, opt.variant), w_u,
+                                     alloc.w - w_u)
         executor = ex.name
     upper = float(np.sum(c_hi))
     lower = min(alloc.lower, upper)
@@ -252,13 +279,29 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
     stable = np.isfinite(c_hi) if cost == "loss_aware" else p1_stable
     res = FleetResult(fleet, status, alloc, alloc.w, w_u, alloc.w - w_u, loss, c_hi, c_lo,
                       stable, w_need, convex, (), 0.0, curves, curves.kind,
-                      time.perf_counter() - t0, executor)
+                      time.perf_counter() - t0, executor, variant=opt.variant,
+                      capacity_error=cap_err,
+                      warnings=capacity_warnings(fleet, cap_err, opt.variant))
     if baselines:
-        from .baselines import run_baselines
-
         res = _with(res, baselines=run_baselines(res, tables))
         res = _with(res, seconds=time.perf_counter() - t0)
     return res
+
+
+def capacity_warnings(fleet: Fleet, cap_err: np.ndarray, variant: str) -> tuple[str, ...]:
+    """One line per fleet (not per loop) when Theorem 1's closed form is off by more than
+    :data:`~.curves.CAPACITY_WARN` (relative) at some loop's split."""
+    bad = np.flatnonzero(~(np.nan_to_num(cap_err, nan=0.0) <= CAPACITY_WARN))
+    if not bad.size:
+        return ()
+    worst = int(bad[np.argmax(np.where(np.isfinite(cap_err[bad]), cap_err[bad], np.inf))])
+    names = ", ".join(fleet.names[i] for i in bad[:5]) + (" ..." if bad.size > 5 else "")
+    used = ("the design uses the exact capacity" if variant == "exact" else
+            "the design uses this closed form (--variant derived): its capacities, losses "
+            "and costs are off accordingly; --variant exact avoids it")
+    return (f"Theorem 1's closed-form capacity is off by more than {CAPACITY_WARN:g} "
+            f"(relative) against the exact capacity at {bad.size} of {fleet.n_loops} loops' "
+            f"splits (worst: {fleet.names[worst]}, {cap_err[worst]:.3g}; {names}); {used}",)
 
 
 def _with(res: FleetResult, **kw) -> FleetResult:
