@@ -58,18 +58,26 @@ from .reduce import (
 class Allocation:
     """Result of :func:`allocate`. ``w`` (N,) [Hz]; ``cost`` (N,) the upper ends at ``w``;
     ``upper`` = sum(cost), ``lower`` the certified lower bound, ``gap = (upper - lower) /
-    upper``; ``price`` [cost/Hz] the dual maximiser; ``history`` one row per price
-    iteration: (lambda, g(lambda), supergradient [Hz]); ``method`` ``dual`` or ``knapsack``."""
+    upper``; ``dual_price`` [cost/Hz] the maximiser of the (step-function) dual -- poorly
+    determined where the dual is flat, and not the marginal cost at the allocation
+    (:class:`~.solve.FleetResult` has ``marginal_price`` for that); ``history`` one row per
+    price iteration: (lambda, g(lambda), supergradient [Hz]); ``method`` ``dual`` or
+    ``knapsack``."""
 
     w: np.ndarray
     cost: np.ndarray
     upper: float
     lower: float
     gap: float
-    price: float
+    dual_price: float
     history: np.ndarray
     method: str
     extra: dict = field(default_factory=dict)
+
+    @property
+    def price(self) -> float:
+        """Alias of :attr:`dual_price` (the dual maximiser, not the marginal cost)."""
+        return self.dual_price
 
 
 def _prev(w):

@@ -416,6 +416,29 @@ def design_chunk(fleet: Fleet, tables: list[CostTable], w: np.ndarray,
     return sp.w_u, sp.eps_hi, lo, hi, capacity_error(la, sp.w_u, w - sp.w_u)
 
 
+#: relative step of the secants of :func:`marginal_chunk`
+PRICE_STEP = 1e-3
+
+
+def marginal_chunk(fleet: Fleet, tables: list[CostTable], w: np.ndarray, hi: np.ndarray,
+                   variant: str = DEFAULT_VARIANT, step: float = PRICE_STEP):
+    """Each loop's marginal cost -dV_i/dW_i at its total ``w`` [cost/Hz] from the costs of
+    the designs at ``w (1 - step)``, ``w`` (``hi``: the allocation's own costs) and
+    ``w (1 + step)``: ``(right, left, central)`` with ``right = (V(w) - V(w+d))/d``,
+    ``left = (V(w-d) - V(w))/d``, ``central`` their mean (d = step w). For a V convex near w
+    ``right <= -V'(w+) <= -V'(w-) <= left``; NaN where a design is missing."""
+    la = LinkArrays.from_fleet(fleet, variant)
+    n = fleet.n_loops
+    d = step * w
+    ww = np.concatenate([w - d, w + d])
+    _, h2, _ = loop_costs(fleet, tables, la, np.tile(np.arange(n), 2), ww, exact=True)
+    left_v, right_v = h2[:n], h2[n:]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        right = np.where(np.isfinite(right_v) & np.isfinite(hi), (hi - right_v) / d, np.nan)
+        left = np.where(np.isfinite(left_v) & np.isfinite(hi), (left_v - hi) / d, np.nan)
+    return right, left, 0.5 * (right + left)
+
+
 def convexity_report(curves: Curves, rtol: float = 1e-9) -> np.ndarray:
     """Per loop: True when the upper curve is convex on its grid (finite part), i.e. every
     slope is at most the next one, up to the bracket width and ``rtol``."""

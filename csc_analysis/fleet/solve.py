@@ -35,11 +35,13 @@ from .curves import (
     CAPACITY_WARN,
     DEFAULT_VARIANT,
     FLEET_VARIANTS,
+    PRICE_STEP,
     Curves,
     LinkArrays,
     build_curves,
     design_chunk,
     loop_costs,
+    marginal_chunk,
 )
 from .reduce import ChunkedCurves, chunk_facts, concat_curves
 from .scenario import Fleet
@@ -95,6 +97,16 @@ class FleetResult:
     #: at each loop's split (max of the two links; NaN for unserved loops)
     capacity_error: np.ndarray | None = None
     warnings: tuple[str, ...] = ()
+    #: the marginal (shadow) price at the allocation [cost/Hz]: the median over the loops
+    #: strictly above their need of -dV_i/dW_i (central secants of the designs' costs,
+    #: :func:`~.curves.marginal_chunk`); None with the ``p1`` cost or no such loop
+    marginal_price: float | None = None
+    #: (lower, upper) [cost/Hz]: the least right secant and the largest left secant over
+    #: those loops -- every loop's marginal cost lies in it (for V_i convex near W_i), and
+    #: at an optimum so does the shadow price
+    marginal_price_bracket: tuple[float, float] | None = None
+    #: (N,) each loop's central marginal cost [cost/Hz] (NaN where not defined)
+    marginal: np.ndarray | None = None
 
     @property
     def total_cost(self) -> float:
@@ -217,7 +229,7 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
             short = need_all - w0   # +inf when some loop is out of reach (NEED_CAP)
             w, w_u, loss = np.zeros(n), nan.copy(), nan.copy()
             c_lo, c_hi, stable = np.full(n, np.inf), np.full(n, np.inf), np.zeros(n, bool)
-            cap_err = nan.copy()
+            cap_err, marg = nan.copy(), nan.copy()
             sub = None
             if served.any():  # the servable loops share W_0 at least cost (same method)
                 keep = np.flatnonzero(served)
@@ -226,12 +238,17 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
                 w[keep], w_u[keep], loss[keep] = sub.w, sub.w_u, sub.loss
                 c_lo[keep], c_hi[keep], stable[keep] = sub.cost_lower, sub.cost, sub.stable
                 cap_err[keep] = sub.capacity_error
+                marg[keep] = sub.marginal
             return FleetResult(fleet, "infeasible", None if sub is None else sub.allocation,
                                w, w_u, w - w_u, loss, c_hi, c_lo, stable,
                                w_need, convex, unserved, short, curves,
                                curves.kind, time.perf_counter() - t0, ex.name,
                                variant=opt.variant, capacity_error=cap_err,
-                               warnings=capacity_warnings(fleet, cap_err, opt.variant))
+                               warnings=capacity_warnings(fleet, cap_err, opt.variant),
+                               marginal_price=None if sub is None else sub.marginal_price,
+                               marginal_price_bracket=(None if sub is None
+                                                       else sub.marginal_price_bracket),
+                               marginal=marg)
         evaluate = None
         if cost == "loss_aware":
             def evaluate(w):
@@ -261,6 +278,9 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
             c_lo = np.concatenate([p[2] for p in parts])
             c_hi = np.concatenate([p[3] for p in parts])
             cap_err = np.concatenate([p[4] for p in parts])
+            marg = ex.map(marginal_chunk, [(fleet.take(c), tables, alloc.w[c], c_hi[c],
+                                            opt.variant) for c in idx])
+            m_right, m_left, m_mid = (np.concatenate([p[j] for p in marg]) for j in range(3))
         else:
             from .curves import capacity_error
             from .p1cost import p1_designs
@@ -268,20 +288,28 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
             w_u, loss, c_lo, c_hi, p1_stable = p1_designs(fleet, alloc.w, variant=opt.variant)
             cap_err = capacity_error(LinkArrays.from_fleet(fleet, opt.variant), w_u,
                                      alloc.w - w_u)
+            m_right = m_left = m_mid = np.full(fleet.n_loops, np.nan)
         executor = ex.name
     upper = float(np.sum(c_hi))
     lower = min(alloc.lower, upper)
     gap = (upper - lower) / upper if upper > 0 else 0.0
     extra = {k: v for k, v in alloc.extra.items() if k != "dual_segment"}
-    alloc = Allocation(alloc.w, c_hi, upper, lower, gap, alloc.price, alloc.history,
+    alloc = Allocation(alloc.w, c_hi, upper, lower, gap, alloc.dual_price, alloc.history,
                        alloc.method, extra | {"first_pass_gap": first.gap})
     status = "optimal" if gap <= opt.gap_tol else "bound"
     stable = np.isfinite(c_hi) if cost == "loss_aware" else p1_stable
+    # the loops strictly inside (their need, W_0): there -dV_i/dW_i equals the shadow price
+    inner = (alloc.w * (1 - PRICE_STEP) > w_need) & np.isfinite(m_mid)
+    m_price = float(np.median(m_mid[inner])) if inner.any() else None
+    m_bracket = ((float(np.min(m_right[inner])), float(np.max(m_left[inner])))
+                 if inner.any() else None)
     res = FleetResult(fleet, status, alloc, alloc.w, w_u, alloc.w - w_u, loss, c_hi, c_lo,
                       stable, w_need, convex, (), 0.0, curves, curves.kind,
                       time.perf_counter() - t0, executor, variant=opt.variant,
                       capacity_error=cap_err,
-                      warnings=capacity_warnings(fleet, cap_err, opt.variant))
+                      warnings=capacity_warnings(fleet, cap_err, opt.variant),
+                      marginal_price=m_price, marginal_price_bracket=m_bracket,
+                      marginal=np.where(inner, m_mid, np.nan))
     if baselines:
         res = _with(res, baselines=run_baselines(res, tables))
         res = _with(res, seconds=time.perf_counter() - t0)

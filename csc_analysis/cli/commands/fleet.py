@@ -23,6 +23,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of --random (default 0)")
     p.add_argument("--cost", default="loss_aware", help="loss_aware (default: the loss-aware "
                    "LQ gain's expected cost, certified) or p1 (P1's J at the DE design)")
+    p.add_argument("--variant", default="exact", help="Theorem 1's capacity: exact (default; "
+                   "the fleet's far loops sit where the closed form is off) or derived (the "
+                   "paper's closed form); either way each loop's closed-form error is shown")
     add_dask_arguments(p, "the per-loop work")
     p.add_argument("--no-baselines", action="store_true", help="skip the baselines")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
@@ -35,15 +38,21 @@ def _num(x):
 def result_json(res) -> dict:
     """The JSON of ``csc fleet --json`` (README: keys and units)."""
     a = res.allocation
+    cap = res.capacity_error
     alloc = [{"w_u": _num(res.w_u[i]), "w_d": _num(res.w_d[i]), "loss": _num(res.loss[i]),
-              "cost": _num(res.cost[i]), "stable": bool(res.stable[i])}
+              "cost": _num(res.cost[i]), "stable": bool(res.stable[i]),
+              "capacity_error": None if cap is None else _num(cap[i])}
              for i in range(res.fleet.n_loops)]
+    br = res.marginal_price_bracket
     return {
         "loops": res.fleet.n_loops, "status": res.status,
         "total_cost": _num(res.total_cost),
         "lower_bound": None if a is None else _num(a.lower),
         "gap": None if a is None else _num(a.gap),
-        "price": None if a is None else _num(a.price),
+        "marginal_price": None if res.marginal_price is None else _num(res.marginal_price),
+        "marginal_price_bracket": None if br is None else [_num(br[0]), _num(br[1])],
+        "dual_price": None if a is None else _num(a.dual_price),
+        "variant": res.variant, "warnings": list(res.warnings),
         "allocation": alloc,
         "baselines": {k: {"total_cost": v["total_cost"], "unstable": v["unstable"]}
                       for k, v in res.baselines.items()},
@@ -67,8 +76,11 @@ def run(args: argparse.Namespace) -> int:
         fleet = random_fleet(args.random, args.seed)
     else:
         fleet = load_fleet(args.fleet)
-    res = solve_fleet(fleet, cost=args.cost, workers=args.workers, scheduler=args.scheduler,
-                      baselines=not args.no_baselines)
+    from ...fleet import SolveOptions
+
+    opts = SolveOptions(variant=args.variant)    # checks the name (exit 2 on a bad one)
+    res = solve_fleet(fleet, cost=args.cost, options=opts, workers=args.workers,
+                      scheduler=args.scheduler, baselines=not args.no_baselines)
     out = result_json(res)
     if args.json:
         print_json(out)
@@ -76,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
     rows = [(k, v, u) for k, v, u in (
         ("loops", out["loops"], ""), ("status", out["status"], ""),
         ("total_cost", out["total_cost"], ""), ("lower_bound", out["lower_bound"], ""),
-        ("gap", out["gap"], ""), ("price", out["price"], "cost/Hz"),
+        ("gap", out["gap"], ""), ("marginal_price", out["marginal_price"], "cost/Hz"),
+        ("dual_price", out["dual_price"], "cost/Hz"), ("variant", out["variant"], ""),
         ("shortfall_hz", out["shortfall_hz"], "Hz"), ("seconds", out["seconds"], "s"),
         ("executor", out["executor"], ""))]
     print_table(rows, title=f"csc fleet ({fleet.name}, W_0 = {fleet.total_bandwidth_hz:g} Hz)")
@@ -85,4 +98,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"  cannot be served: {shown}")
     for k, v in out["baselines"].items():
         print(f"  baseline {k}: total cost {v['total_cost']}, unstable loops {v['unstable']}")
+    for w in res.warnings:
+        print(f"  warning: {w}")
     return 0
