@@ -113,7 +113,7 @@ def test_identical_loops_get_equal_shares():
 
 
 def test_infeasible_fleet_names_the_loops_and_the_shortfall():
-    f = random_fleet(5, 2, bandwidth_per_loop_hz=2e4)   # one loop needs 243 kHz alone
+    f = random_fleet(5, 2, bandwidth_per_loop_hz=100.0)  # one loop needs >= 514 Hz alone
     res = solve_fleet(f, baselines=False)
     assert res.status == "infeasible"
     assert res.shortfall_hz == pytest.approx(np.sum(res.w_need) - f.total_bandwidth_hz)
@@ -171,17 +171,19 @@ def test_curves_do_not_depend_on_the_chunking():
 def test_cli_json_keys(capsys):
     assert main(["fleet", "--random", "3", "--seed", "1", "--json", "--no-baselines"]) == 0
     out = json.loads(capsys.readouterr().out)
-    for k in ("loops", "total_cost", "lower_bound", "gap", "status", "price", "allocation",
+    for k in ("loops", "total_cost", "lower_bound", "gap", "status", "marginal_price",
+              "marginal_price_bracket", "dual_price", "variant", "warnings", "allocation",
               "baselines", "seconds"):
         assert k in out
     assert out["loops"] == 3 and len(out["allocation"]) == 3
-    assert set(out["allocation"][0]) == {"w_u", "w_d", "loss", "cost", "stable"}
+    assert set(out["allocation"][0]) == {"w_u", "w_d", "loss", "cost", "stable",
+                                         "capacity_error"}
     assert out["lower_bound"] <= out["total_cost"]
 
 
 def test_cli_infeasible_is_an_answer(tmp_path, capsys):
     p = tmp_path / "f.toml"
-    p.write_text(FLEET_TOML.replace("3e6", "1e2"))   # needs: near 53 Hz, far 106 Hz
+    p.write_text(FLEET_TOML.replace("3e6", "40"))   # floors (exact): near 11 Hz, far 48 Hz
     assert main(["fleet", "--fleet", str(p), "--json", "--no-baselines"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["status"] == "infeasible" and out["shortfall_hz"] > 0 and "far" in out["unserved"]

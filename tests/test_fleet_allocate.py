@@ -18,10 +18,14 @@ from csc_analysis.model.links import LN2, service_rate
 from csc_analysis.model.queues import arrival_rate_limit, packet_loss
 
 
-def reference_least_loss(sc, w):
-    """Least loss over the splits of W: dense grid in W_u + bounded Brent (public model API)."""
+def reference_least_loss(sc, w, variant="exact"):
+    """Least loss over the splits of W: dense grid in W_u + bounded Brent (public model API;
+    Theorem 1's capacity ``variant``, exact as the fleet's default)."""
     up, dn = sc.uplink.params, sc.downlink.params
-    lo_u, lo_d = LN2 / up.theta * (1 + 1e-9), LN2 / dn.theta * (1 + 1e-9)
+    if variant == "exact":   # defined for every W > 0
+        lo_u = lo_d = 1e-6 * w
+    else:
+        lo_u, lo_d = LN2 / up.theta * (1 + 1e-9), LN2 / dn.theta * (1 + 1e-9)
     if w <= lo_u + lo_d:
         return np.inf
     lam = sc.sensing.bits / sc.plant.sample_time_s
@@ -29,9 +33,9 @@ def reference_least_loss(sc, w):
     def loss(wu):
         wu = np.atleast_1d(wu)
         wd = w - wu
-        mu_u, mu_d = service_rate(wu, up), service_rate(wd, dn)
+        mu_u, mu_d = service_rate(wu, up, variant), service_rate(wd, dn, variant)
         ok = (mu_u > 0) & (mu_d > 0)
-        lim = arrival_rate_limit(wu, wd, up, dn, sc.network.c_d)
+        lim = arrival_rate_limit(wu, wd, up, dn, sc.network.c_d, variant)
         ok &= lim >= lam
         e = packet_loss(np.where(ok, mu_u, 1.0), np.where(ok, mu_d, 1.0), sc.network.d_max_s)
         return np.where(ok, e, np.inf)
@@ -166,5 +170,5 @@ def test_p1_cost_option_brackets_the_de_curves():
     # each loop's cost is P1's J of a DE design at its total, re-solved independently
     for i in range(2):
         sc = fleet.loop_scenario(i).with_overrides({"network.total_bandwidth_hz": res.w[i]})
-        r = solve_p1(P1Problem.from_scenario(sc), seed=0, settings=sc.de)
+        r = solve_p1(P1Problem.from_scenario(sc, variant="exact"), seed=0, settings=sc.de)
         assert r.feasible and res.cost[i] == pytest.approx(r.cost, rel=1e-9)

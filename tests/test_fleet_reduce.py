@@ -89,5 +89,5 @@ def test_solve_on_dask_gathers_the_curves_only_for_the_result():
     # after the allocation (for the result), and once more only if the knapsack ran
     assert "curves_chunk" not in log and "refine_chunk" not in log
     assert log.count("chunk_whole") == 1 + ("knapsack" in b.allocation.extra)
-    assert log[-2:] == ["chunk_whole", "design_chunk"]
+    assert log[-3:] == ["chunk_whole", "design_chunk", "marginal_chunk"]
     assert log.count("chunk_dual") >= len(b.allocation.history) > 0

@@ -111,7 +111,13 @@ def _mu_exact(w, theta, sb, need=None):
         out[skip] = up[skip]
         todo &= ~skip
     if todo.any():
-        out[todo] = -log_rayleigh_attenuation(a[todo], 1.0 / sb[todo])
+        # the power series of model.special takes its number of terms from the largest x
+        # of the batch; the companion point (a, x) = (50, 1) fixes it at the most any x
+        # of that region needs, so a loop's value does not depend on the other loops of
+        # its chunk (results identical bit for bit whatever the chunking)
+        aa = np.append(a[todo], 50.0)
+        xx = np.append(1.0 / sb[todo], 1.0)
+        out[todo] = -log_rayleigh_attenuation(aa, xx)[:-1]
     return out
 
 
@@ -272,13 +278,15 @@ def min_total_bandwidth(la: LinkArrays) -> np.ndarray:
     def inv_exact(mu, th, sb):
         lo = mu / np.log1p(sb) * LN2 / th              # Jensen: mu(W) < mu below it
         hi = np.maximum(inv_derived(mu, th, sb), lo * (1 + 1e-12))
-        for _ in range(64):
-            mid = np.sqrt(lo * hi)
-            ok = _mu_exact(mid, th, sb) >= mu
-            hi = np.where(ok, mid, hi)
-            lo = np.where(ok, lo, mid)
-            if np.all(hi - lo <= 1e-13 * hi):
+        act = np.ones(lo.shape, bool)   # per loop: stop where converged (so a loop's
+        for _ in range(80):              # value does not depend on its chunk)
+            act &= hi - lo > 1e-13 * hi
+            if not act.any():
                 break
+            mid = np.sqrt(lo[act] * hi[act])
+            ok = _mu_exact(mid, th[act], sb[act]) >= mu[act]
+            hi[act] = np.where(ok, mid, hi[act])
+            lo[act] = np.where(ok, lo[act], mid)
         return lo
 
     inv = inv_exact if la.variant == "exact" else inv_derived
