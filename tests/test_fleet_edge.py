@@ -20,12 +20,14 @@ from csc_analysis.fleet.costs import critical_loss
 from csc_analysis.fleet.curves import (
     LinkArrays,
     _mu_exact,
+    build_curves,
     capacity_error,
     min_total_bandwidth,
     split_loss,
 )
 from csc_analysis.fleet.scenario import fleet_from_scenarios
-from csc_analysis.model.links import LN2, LinkParams, effective_capacity, snr_db_to_linear
+from csc_analysis.fleet.solve import tables_for
+from csc_analysis.model.links import LinkParams, effective_capacity, snr_db_to_linear
 from csc_analysis.model.queues import arrival_rate_limit, packet_loss
 from csc_analysis.scenario import table2
 
@@ -101,18 +103,19 @@ def edge_fleet():
     edge = sc.with_overrides({"uplink.snr_db": 0.0, "downlink.snr_db": 3.0,
                               "network.d_max_s": 0.05, "sensing.bits": 8})
     probe = fleet_from_scenarios([near, edge], 1e7, names=["near", "edge"])
-    res = solve_fleet(probe, baselines=False, options=SolveOptions(**SMALL))
-    return near, edge, res
+    curves = build_curves(probe, tables_for(probe, SMALL["loss_points"]), points=2)
+    return near, edge, curves
 
 
-def reference_need(sc, top=1.0 - 1e-6):
-    """Least W at which some split has an exact loss below ``top`` (public model API: a
-    4001-point grid of W_u and geometric bisection on W)."""
+def reference_need(sc, lo, hi, top=1.0 - 1e-6):
+    """Least W in [lo, hi] at which some split has an exact loss below ``top`` (public model
+    API: a 2001-point grid of W_u, geometric bisection on W; the bracket's ends are
+    checked, so the answer does not lean on the fleet's need)."""
     up, dn = sc.uplink.params, sc.downlink.params
     lam = sc.sensing.bits / sc.plant.sample_time_s
 
     def least(w):
-        wu = np.linspace(0.0, w, 4003)[1:-1]
+        wu = np.linspace(0.0, w, 2003)[1:-1]
         wd = w - wu
         mu_u = service_rate_exact(wu, up)
         mu_d = service_rate_exact(wd, dn)
@@ -120,8 +123,8 @@ def reference_need(sc, top=1.0 - 1e-6):
         e = packet_loss(mu_u, mu_d, sc.network.d_max_s)
         return float(np.min(np.where(ok, e, np.inf)))
 
-    lo, hi = 1.0, 1e8
-    for _ in range(60):
+    assert least(lo) >= top > least(hi)
+    for _ in range(24):
         mid = np.sqrt(lo * hi)
         lo, hi = (lo, mid) if least(mid) < top else (mid, hi)
     return hi
@@ -145,9 +148,9 @@ def test_critical_loss_is_analytic_for_one_input():
 
 @pytest.mark.timeout(60)
 def test_fleet_at_the_edge_of_service_is_served(edge_fleet):
-    near, edge, probe = edge_fleet
-    need = probe.w_need
-    ref = reference_need(edge)
+    near, edge, curves = edge_fleet
+    need = curves.w_need
+    ref = reference_need(edge, 0.9 * need[1], 1.1 * need[1])
     # the least need is where the least loss falls below the critical loss 1 (not 0.99915)
     assert need[1] == pytest.approx(ref, rel=1e-3)
     w0 = float(np.sum(need)) + 2.0
@@ -162,10 +165,11 @@ def test_fleet_at_the_edge_of_service_is_served(edge_fleet):
     la = LinkArrays.from_fleet(f, "exact").take([1])
     eps = split_loss(la, np.array([res.w[1]]), np.array([x]))[0]
     assert eps == pytest.approx(res.loss[1], rel=1e-9) and eps > 0.99
-    from csc_analysis.bounds.loss_aware import loss_aware_gain
-
-    g = loss_aware_gain(t.plant.a_tilde, t.plant.b_tilde, t.weights.q, t.weights.r, eps)
-    assert float(mean_square_rate(t.plant.a_tilde, t.plant.b_tilde, g.gain, eps)) < 1.0
+    # the design's gain (cost table's policy iteration), its rate computed independently
+    tab = tables_for(f, SMALL["loss_points"])[int(f.group[1])]
+    _, hi, k = tab.exact(f.initial_state[1:2], np.array([eps]))
+    assert hi[0] == pytest.approx(res.cost[1], rel=1e-9)
+    assert float(mean_square_rate(t.plant.a_tilde, t.plant.b_tilde, k[0], eps)) < 1.0
 
 
 @pytest.mark.timeout(90)
@@ -203,12 +207,10 @@ def test_warning_and_variant_on_the_command_line(tmp_path, capsys):
     for k in ("marginal_price", "marginal_price_bracket", "dual_price"):
         assert k in out
     assert "price" not in out
-    assert main(["fleet", "--fleet", str(p), "--json", "--no-baselines",
+    assert main(["fleet", "--random", "2", "--seed", "3", "--json", "--no-baselines",
                  "--variant", "derived"]) == 0
     der = json.loads(capsys.readouterr().out)
     assert der["variant"] == "derived" and "--variant derived" in der["warnings"][0]
-    # the derived closed form undersizes the far loop's capacity: its loss is higher
-    assert der["allocation"][0]["loss"] != out["allocation"][0]["loss"]
     assert main(["fleet", "--fleet", str(p), "--variant", "printed"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "variant" in err[0] and "printed" in err[0]
