@@ -31,6 +31,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--skip-curves", action="store_true")
     ap.add_argument("--skip-solve", action="store_true")
+    ap.add_argument("--variant", default="exact", help="Theorem 1's capacity (exact|derived)")
     args = ap.parse_args()
     from csc_analysis.fleet import SolveOptions, random_fleet, solve_fleet
     from csc_analysis.fleet.allocate import dual_value, maximise_dual
@@ -39,7 +40,7 @@ def main() -> None:
     from csc_analysis.fleet.solve import _chunks, curves_chunk, tables_for
 
     fleet = random_fleet(args.loops, args.seed)
-    opt = SolveOptions()
+    opt = SolveOptions(variant=args.variant)
     t = time.perf_counter()
     tables = tables_for(fleet, opt.loss_points)
     t_table = time.perf_counter() - t
@@ -57,7 +58,8 @@ def main() -> None:
             size = ex.chunk_size(fleet.n_loops, opt.chunk)
             idx = _chunks(fleet.n_loops, size)
             cc = ChunkedCurves(ex, ex.keep(curves_chunk, [(fleet.take(c), tables, opt.points,
-                                                           fleet.n_loops) for c in idx]),
+                                                           fleet.n_loops, opt.variant)
+                                                          for c in idx]),
                                [c.size for c in idx])
             cc.map(chunk_facts)            # waits for the curves (they stay on the workers)
             dt = time.perf_counter() - t
@@ -89,11 +91,12 @@ def main() -> None:
     reps = 20
     t = time.perf_counter()
     for _ in range(reps):
-        dual_value(res.curves, fleet.total_bandwidth_hz, a.price)
+        dual_value(res.curves, fleet.total_bandwidth_hz, a.dual_price)
     it = (time.perf_counter() - t) / reps
     out |= {"solve_seconds": dt, "solve_loops_per_s": args.loops / dt,
             "solve_cpu_seconds_this_process": cpu, "status": res.status,
-            "gap": a.gap, "price_iterations": len(a.history),
+            "gap": a.gap, "variant": res.variant, "price_iterations": len(a.history),
+            "cost_bracket_share": float(1.0 - np.sum(res.cost_lower) / np.sum(res.cost)),
             "price_iteration_seconds": it, "grid_points_per_loop": int(res.curves.w.shape[1]),
             "executor": res.executor, "total_cost": res.total_cost,
             "stable_share": float(np.mean(res.stable))}

@@ -358,11 +358,15 @@ def loop_costs(fleet: Fleet, tables: list[CostTable], la: LinkArrays, idx, w, *,
 NEED_CAP = 1e6
 
 
-def _bisect_need(fleet, tables, la, w0, which: str, iters: int = 32):
+def _bisect_need(fleet, tables, la, w0, which: str, iters: int = 26):
     """Least total with a finite ``which`` end ('hi' or 'lo') of the cost bracket: geometric
     bisection between the feasibility floor (:func:`min_total_bandwidth`, below which no split
-    exists) and ``NEED_CAP * W_0``. For 'hi' the returned total is servable (upper end of the
-    final interval); for 'lo' every total below it is certified unservable (lower end)."""
+    exists) and twice the floor where that already serves (most loops: at the floor the
+    rates just carry the traffic and the loss is already below the critical loss), else W_0
+    or ``NEED_CAP * W_0``; ``iters`` steps (relative width 0.69 2^-26 = 1e-8 from twice the
+    floor, at most 4e-7 from W_0 = 1e9 floors). For 'hi' the returned total is servable
+    (upper end of the final interval); for 'lo' every total below it is certified
+    unservable (lower end)."""
     n = fleet.n_loops
     idx = np.arange(n)
     a = np.minimum(min_total_bandwidth(la), w0) * (1 - 1e-12)
@@ -371,6 +375,8 @@ def _bisect_need(fleet, tables, la, w0, which: str, iters: int = 32):
     fin_b = np.isfinite(end(b))
     fin_w0 = np.isfinite(end(np.full(n, w0)))
     b = np.where(fin_w0, w0, b)     # most loops: search below W_0 only
+    two = np.minimum(2.0 * a, b)
+    b = np.where(np.isfinite(end(two)), two, b)
     for _ in range(iters):
         mid = np.sqrt(a * b)
         ok = np.isfinite(end(mid))
