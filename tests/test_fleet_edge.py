@@ -32,7 +32,7 @@ from csc_analysis.model.queues import arrival_rate_limit, packet_loss
 from csc_analysis.scenario import table2
 
 #: small grids (the tests' cost; the facts tested do not depend on the grid sizes)
-SMALL = dict(points=24, refine=((16, 1.25), (12, 1.05)), loss_points=256)
+SMALL = dict(points=24, refine=((16, 1.25),), graded=(48, 1.0), loss_points=256)
 
 
 def quad_capacity(w_hz, theta, snr_db, beta=1.0):

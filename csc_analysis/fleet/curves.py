@@ -47,9 +47,9 @@ import numpy as np
 
 from ..model.links import LN2
 from ..model.queues import _packet_loss_derived
-from ..model.special import log_rayleigh_attenuation
 from ..validation import check_choice
 from .costs import CostTable
+from .fastcap import log_attenuation
 from .scenario import Fleet
 
 #: the capacity variants a fleet can be sized with (module docstring)
@@ -94,7 +94,8 @@ def _mu_derived(w, theta, sb):
 
 def _mu_exact(w, theta, sb, need=None):
     """Exact Theorem 1 service rate ``mu = theta C = -L(theta W/ln 2, 1/(SNR beta))`` [1/s]
-    (:mod:`csc_analysis.model.special`); 0 at W <= 0 (no bandwidth, no service).
+    (:mod:`csc_analysis.model.special`, its large-order branch compiled in :mod:`.fastcap`);
+    0 at W <= 0 (no bandwidth, no service).
 
     With ``need`` (broadcastable, [1/s]): where the upper bound ``U = min(a ln(1 + SNR
     beta), ln(1 + a SNR beta)) >= mu`` (Jensen, and ``(1+u)^-a >= e^{-a u}``) is below
@@ -111,13 +112,9 @@ def _mu_exact(w, theta, sb, need=None):
         out[skip] = up[skip]
         todo &= ~skip
     if todo.any():
-        # the power series of model.special takes its number of terms from the largest x
-        # of the batch; the companion point (a, x) = (50, 1) fixes it at the most any x
-        # of that region needs, so a loop's value does not depend on the other loops of
-        # its chunk (results identical bit for bit whatever the chunking)
-        aa = np.append(a[todo], 50.0)
-        xx = np.append(1.0 / sb[todo], 1.0)
-        out[todo] = -log_rayleigh_attenuation(aa, xx)[:-1]
+        # point by point (:mod:`.fastcap`): a loop's value does not depend on the other
+        # loops of its chunk (results identical bit for bit whatever the chunking)
+        out[todo] = -log_attenuation(a[todo], 1.0 / sb[todo])
     return out
 
 
@@ -322,14 +319,15 @@ class Curves:
 
 
 def loop_costs(fleet: Fleet, tables: list[CostTable], la: LinkArrays, idx, w, *,
-               exact: bool = False):
+               exact: bool = False, levels: int = 6, branch: int = 8):
     """Bracket of V at totals ``w`` for loops ``idx`` (flat arrays of equal length).
 
     Returns ``(lo, hi, split)``; ``exact`` evaluates the cost at the split's own loss
-    (:meth:`CostTable.exact`) instead of the loss grid's bracket.
+    (:meth:`CostTable.exact`) instead of the loss grid's bracket; ``levels`` of the split's
+    branch and bound (:func:`split_bracket`: more levels, a tighter lower end).
     """
     idx = np.asarray(idx)
-    sp = split_bracket(la.take(idx), w)
+    sp = split_bracket(la.take(idx), w, levels=levels, branch=branch)
     lo = np.full(w.shape, np.inf)
     hi = np.full(w.shape, np.inf)
     groups = fleet.group[idx]
@@ -419,6 +417,10 @@ def build_curves(fleet: Fleet, tables: list[CostTable], *, points: int = 48,
     return Curves(w, np.minimum(lo, hi), hi, w_need, w_floor, monotone=monotone)
 
 
+#: branch-and-bound levels of the split at each loop's design (one point per loop)
+DESIGN_LEVELS = 24
+
+
 def design_chunk(fleet: Fleet, tables: list[CostTable], w: np.ndarray,
                  variant: str = DEFAULT_VARIANT):
     """Each loop's design at its total w [Hz]: ``(w_u, loss, cost_lo, cost_hi, cap_err)``
@@ -426,7 +428,8 @@ def design_chunk(fleet: Fleet, tables: list[CostTable], w: np.ndarray,
     split's own loss (:meth:`~.costs.CostTable.exact`) and the closed form's capacity error
     at that split (:func:`capacity_error`). One task per chunk on Dask (:mod:`.solve`)."""
     la = LinkArrays.from_fleet(fleet, variant)
-    lo, hi, sp = loop_costs(fleet, tables, la, np.arange(fleet.n_loops), w, exact=True)
+    lo, hi, sp = loop_costs(fleet, tables, la, np.arange(fleet.n_loops), w, exact=True,
+                            levels=DESIGN_LEVELS)
     return sp.w_u, sp.eps_hi, lo, hi, capacity_error(la, sp.w_u, w - sp.w_u)
 
 

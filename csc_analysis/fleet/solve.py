@@ -15,7 +15,13 @@ Pipeline (each step's facts are derived in its module):
    leaves out, plus every loop with ``w_need > W_0`` (no share stabilises it); the served
    ones share W_0 by steps 4-5;
 4. :func:`~.allocate.allocate` on the coarse curves, then once more on the curves refined
-   around each loop's allocation (local grid, costs evaluated at the split's own loss);
+   around each loop's allocation (local grid, costs evaluated at the split's own loss),
+   and a last time on a grid graded around it (:func:`graded_offsets`: spacing ``s0 +
+   u^2/2`` in u = ln W, so no segment's step loses more than about lambda W s0) with the
+   split bracketed to ~4e-5 (:data:`TIGHT_LEVELS`) within :data:`TIGHT_WIDTH` of it: the
+   dual's lower bound is loose by the price times the width of each loop's best-response
+   segment plus the lower ends' own slack, and both are small there (issue 21: certified
+   gaps of ~1e-4 where three uniform passes left 2e-3);
 5. each loop's design at its W_i: the split of least loss (certified bracket), the
    loss-aware gain at that loss, its exact cost and mean-square stability.
 """
@@ -57,7 +63,10 @@ class SolveOptions:
     points: int = 48            # coarse curve grid per loop
     #: (points, f) per refinement pass: a local grid on [W/f, W f] around the previous
     #: allocation and the dual best response
-    refine: tuple[tuple[int, float], ...] = ((32, 1.25), (24, 1.05), (16, 1.01))
+    refine: tuple[tuple[int, float], ...] = ((32, 1.25),)
+    #: (points, half-width in ln W) of the last pass: a grid graded around each loop's
+    #: allocation (:func:`graded_offsets`); None: no such pass
+    graded: tuple[int, float] | None = (128, 1.0)
     loss_points: int = 512      # loss grid of the cost tables
     gap_tol: float = 1e-2       # status "optimal" when the certified relative gap is below
     chunk: int = 2000           # loops per chunk (at most; smaller on Dask for balance)
@@ -141,9 +150,37 @@ def curves_chunk(fleet: Fleet, tables: list[CostTable], points: int, n_fleet: in
     return build_curves(fleet, tables, points=points, n_fleet=n_fleet, variant=variant)
 
 
+#: (levels, branch) of the split's branch and bound at the graded pass's central points
+#: ((6, 8) elsewhere): a relative bracket of the loss of about 5e-5 (against 4e-4)
+TIGHT_LEVELS = (24, 8)
+#: ... at the points within this distance in ln W of the allocation: where a looser lower
+#: end (a few 1e-4 relative) would undercut the cost's rise away from the optimum
+TIGHT_WIDTH = 0.2
+
+
+def graded_offsets(points: int, half_width: float) -> np.ndarray:
+    """``points`` offsets u = ln(W / W_i) on [-half_width, half_width], spaced ``s(u) = s0 +
+    u^2 / 2`` (s0 the least that fits): the dual's step bound loses about lambda times the
+    segment's width, and away from the optimum the cost rises by about ``V e (1+e) u^2 / 2``
+    (V ~ W^-e), so this spacing keeps every segment's loss near ``lambda W s0`` while the
+    points thin out where the allocation cannot be."""
+    def grid(s0):
+        d = [0.0]
+        while d[-1] < half_width:
+            d.append(d[-1] + s0 + 0.5 * d[-1] ** 2)
+        return np.array(d[1:])
+    lo, hi = 1e-9, half_width
+    for _ in range(60):
+        mid = np.sqrt(lo * hi)
+        lo, hi = (mid, hi) if 2 * grid(mid).size + 1 > points else (lo, mid)
+    d = np.minimum(grid(hi), half_width)
+    u = np.concatenate([-d[::-1], [0.0], d])
+    return np.pad(u, (0, points - u.size), mode="edge")
+
+
 def refine_chunk(fleet: Fleet, tables: list[CostTable], curves: Curves, w_alloc: np.ndarray,
                  seg_lo: np.ndarray, seg_hi: np.ndarray, points: int, factor: float,
-                 variant: str = DEFAULT_VARIANT) -> Curves:
+                 variant: str = DEFAULT_VARIANT, graded: bool = False) -> Curves:
     """Merge a local grid into each loop's curve, with the costs evaluated at the split's
     own loss (:meth:`~.costs.CostTable.exact`). The grid spans ``[w/f, w f]`` around the
     allocation ``w`` and the segment ``[seg_lo, seg_hi]`` of the dual best response (the
@@ -151,14 +188,30 @@ def refine_chunk(fleet: Fleet, tables: list[CostTable], curves: Curves, w_alloc:
     n = fleet.n_loops
     w0 = fleet.total_bandwidth_hz
     base = np.where(w_alloc > 0, w_alloc, curves.w[:, 0])
-    lo_w = np.maximum(np.minimum(base / factor, np.where(seg_lo > 0, seg_lo, base)),
-                      curves.w[:, 0])
-    hi_w = np.minimum(np.maximum(base * factor, seg_hi), w0)
-    t = np.linspace(0.0, 1.0, points)[None, :]
-    w = lo_w[:, None] * (hi_w / lo_w)[:, None] ** t
+    if graded:   # ``factor`` is the half-width in ln W of the graded grid
+        u = graded_offsets(points, factor)
+        w = np.clip(base[:, None] * np.exp(u)[None, :], curves.w[:, :1], w0)
+    else:
+        lo_w = np.maximum(np.minimum(base / factor, np.where(seg_lo > 0, seg_lo, base)),
+                          curves.w[:, 0])
+        hi_w = np.minimum(np.maximum(base * factor, seg_hi), w0)
+        t = np.linspace(0.0, 1.0, points)[None, :]
+        w = lo_w[:, None] * (hi_w / lo_w)[:, None] ** t
     la = LinkArrays.from_fleet(fleet, variant)
     idx = np.repeat(np.arange(n), points)
-    lo, hi, _ = loop_costs(fleet, tables, la, idx, w.ravel(), exact=True)
+    if graded:   # the central points carry the dual bound: a tighter split bracket there
+        lo, hi = np.empty((n, points)), np.empty((n, points))
+        mid = np.abs(u) <= TIGHT_WIDTH
+        for sel, (lev, br) in ((mid, TIGHT_LEVELS), (~mid, (6, 8))):
+            k = int(sel.sum())
+            if not k:
+                continue
+            lo_s, hi_s, _ = loop_costs(fleet, tables, la, np.repeat(np.arange(n), k),
+                                       w[:, sel].ravel(), exact=True, levels=lev, branch=br)
+            lo[:, sel], hi[:, sel] = lo_s.reshape(n, k), hi_s.reshape(n, k)
+        lo, hi = lo.ravel(), hi.ravel()
+    else:
+        lo, hi, _ = loop_costs(fleet, tables, la, idx, w.ravel(), exact=True)
     ww = np.concatenate([curves.w, w], axis=1)
     ll = np.concatenate([curves.lo, lo.reshape(n, points)], axis=1)
     hh = np.concatenate([curves.hi, hi.reshape(n, points)], axis=1)
@@ -256,14 +309,16 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
                                               for c in idx])
                 return None, np.concatenate([p[3] for p in parts])
 
-        passes = opt.refine if cost == "loss_aware" else ()
+        passes = [(p, f, False) for p, f in opt.refine] + (
+            [(*opt.graded, True)] if opt.graded else [])
+        passes = passes if cost == "loss_aware" else []
         alloc = first = allocate(cc, w0, evaluate=evaluate, gap_tol=opt.gap_tol,
                                  convex=convex, fallback=not passes)
-        for j, (pts, fac) in enumerate(passes):
+        for j, (pts, fac, graded) in enumerate(passes):
             s_lo, s_hi = alloc.extra["dual_segment"]
             refined = ChunkedCurves(ex, ex.keep(refine_chunk, [
-                (fleet.take(c), tables, h, alloc.w[c], s_lo[c], s_hi[c], pts, fac, opt.variant)
-                for c, h in zip(idx, cc.handles, strict=True)]), sizes)
+                (fleet.take(c), tables, h, alloc.w[c], s_lo[c], s_hi[c], pts, fac, opt.variant,
+                 graded) for c, h in zip(idx, cc.handles, strict=True)]), sizes)
             cc.release()
             cc = refined
             alloc = allocate(cc, w0, evaluate=evaluate, gap_tol=opt.gap_tol, convex=convex,
