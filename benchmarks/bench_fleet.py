@@ -8,7 +8,8 @@ Usage::
 Prints one JSON object: seconds and loops per second for the curves alone (one chunk
 pass of ``build_curves``) and for the whole allocation (wall time, and the CPU time of this
 process: on a shared machine judge in-process runs by it) (``solve_fleet`` without baselines:
-cost table, curves, three refinement passes, price iterations, designs), the cost of one
+cost table, curves, the refinement pass and the graded last pass, price iterations,
+designs; ``--variant`` the capacity, exact by default), the cost of one
 price iteration (``dual_value``: in-process on the whole final curves, and on the coarse
 curves both in-process and as the reduction over the chunks kept on the Dask workers, with
 a check that the two agree bit for bit) and the certified gap.

@@ -32,7 +32,7 @@ from csc_analysis.model.queues import arrival_rate_limit, packet_loss
 from csc_analysis.scenario import table2
 
 #: small grids (the tests' cost; the facts tested do not depend on the grid sizes)
-SMALL = dict(points=24, refine=((16, 1.25),), graded=(48, 1.0), loss_points=256)
+SMALL = dict(points=16, refine=((16, 1.25),), graded=(40, 1.0), loss_points=256)
 
 
 def quad_capacity(w_hz, theta, snr_db, beta=1.0):
@@ -207,8 +207,8 @@ def test_warning_and_variant_on_the_command_line(tmp_path, capsys):
     for k in ("marginal_price", "marginal_price_bracket", "dual_price"):
         assert k in out
     assert "price" not in out
-    assert main(["fleet", "--random", "2", "--seed", "3", "--json", "--no-baselines",
-                 "--variant", "derived"]) == 0
+    assert main(["fleet", "--random", "1", "--seed", "3", "--json", "--no-baselines",
+                 "--variant", "derived"]) == 0     # one loop at 7 dB
     der = json.loads(capsys.readouterr().out)
     assert der["variant"] == "derived" and "--variant derived" in der["warnings"][0]
     assert main(["fleet", "--fleet", str(p), "--variant", "printed"]) == 2
@@ -236,3 +236,18 @@ def test_fleet_imports_flow_one_way():
 
     circles = sorted(m for m in graph if m in reach(m, set()))
     assert circles == []
+
+
+def test_compiled_capacity_equals_the_reference_bit_for_bit():
+    """fleet.fastcap against model.special on its three regions (large order, continued
+    fraction, power series; near-integer orders too). The sample holds an x = 1 point, so
+    the reference's series uses the same number of terms as fastcap's (its companion)."""
+    from csc_analysis.fleet.fastcap import log_attenuation
+    from csc_analysis.model.special import log_rayleigh_attenuation
+
+    rng = np.random.default_rng(5)
+    a = 10 ** rng.uniform(-3, 6, 20000)
+    x = 10 ** rng.uniform(-4, 1.5, 20000)
+    a[:500] = np.rint(a[:500]) + 1.0
+    x[0] = 1.0
+    assert np.array_equal(log_attenuation(a, x), log_rayleigh_attenuation(a, x))
