@@ -110,6 +110,7 @@ def test_bracket_on_random_fleets(seed):
     assert res.status in ("optimal", "bound")
     assert 0 < a.lower <= a.upper
     assert a.gap == pytest.approx((a.upper - a.lower) / a.upper)
+    assert a.gap <= 1e-4     # issue 21: the graded last pass and its tight split brackets
     assert np.sum(res.w) <= res.fleet.total_bandwidth_hz * (1 + 1e-12)
     assert np.all(res.w >= res.w_need * (1 - 1e-12)) and np.all(res.stable)
 
