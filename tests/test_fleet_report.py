@@ -16,3 +16,12 @@ def test_fleet_section_fast(tmp_path):
     assert 0 <= s.data["gap"] < 0.05 and s.data["lower_bound"] <= s.data["total_cost"]
     page = render("t", [s], {"seconds": 0})
     assert "fleet" in page and "certified" in page
+    # the summary's fleet headline: a result against the best baseline, and the unstable
+    # loops of each baseline (the P1 design's count is the one in the section's findings)
+    (head, anchor), = s.data["headlines"]
+    assert anchor == "fleet-table" and "fleet-table" in s.body
+    assert "less than the best baseline" in head and "(of 24)" in head
+    p1 = next(f for f in s.findings if f.startswith("The paper's P1 design"))
+    assert f"at an equal share {p1.split(' leaves ')[1].split(' of ')[0]} (of 24)" in head
+    assert any("--variant derived" in f and "% more than this allocation" in f
+               for f in s.findings)

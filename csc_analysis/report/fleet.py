@@ -26,6 +26,32 @@ def _g(x) -> str:
     return "-" if x is None or not np.isfinite(x) else f"{x:.6g}"
 
 
+def _derived_sizing(fleet, res) -> str | None:
+    """What sizing the fleet with the paper's closed form instead would change: the same
+    solve with ``variant="derived"``, its allocation then costed under the exact capacity
+    (each loop's split of least loss and loss-aware gain at its share)."""
+    from ..fleet import SolveOptions
+    from ..fleet.curves import design_chunk
+    from ..fleet.solve import tables_for
+
+    # the comparison needs the derived allocation, not a 1e-4 certificate of it
+    der = solve_fleet(fleet, options=SolveOptions(variant="derived", graded=None),
+                      baselines=False)
+    if der.status == "infeasible":
+        return (f"Sized with the paper's closed form (--variant derived) the same fleet "
+                f"would be declared infeasible (shortfall {der.shortfall_hz:.4g} Hz).")
+    cost = design_chunk(fleet, tables_for(fleet, SolveOptions().loss_points), der.w,
+                        "exact")[3]
+    share = fleet.total_bandwidth_hz / fleet.n_loops
+    far = int(np.argmin(fleet.snr_u_db))
+    tot = float(np.sum(cost))
+    pct = 100.0 * (tot - res.total_cost) / res.total_cost
+    return (f"Sized with the paper's closed form instead (--variant derived), the allocation "
+            f"gives the farthest loop {der.w[far] / share:.3g} times the equal share "
+            f"(against {res.w[far] / share:.3g} here) and, run on the links' exact capacity, "
+            f"costs {_g(tot)}: {pct:.3g} % more than this allocation.")
+
+
 def _headline(res, n: int) -> str:
     """The summary's fleet sentence: what the allocation buys against the best baseline,
     and how many loops each baseline leaves unstable."""
@@ -112,6 +138,9 @@ def fleet_section(sc: Scenario, out: Path, fast: bool, progress: bool) -> Sectio
         f"The nearest loop gets {near / share:.2g} and the farthest {far / share:.2g} times "
         "the equal share: bandwidth goes to the loops whose loss it lowers most per hertz.",
     ]
+    derived = _derived_sizing(fleet, res)
+    if derived is not None:
+        findings.append(derived)
     if res.marginal_price is not None:
         lo, hi = res.marginal_price_bracket
         findings.append(
