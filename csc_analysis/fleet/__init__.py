@@ -2,7 +2,8 @@
 
 * :mod:`.scenario` -- fleets (TOML load/save, validation, :func:`random_fleet`).
 * :mod:`.costs` -- the loss-aware cost P*(eps) of a plant, bracketed on a loss grid.
-* :mod:`.curves` -- V_i(W), the least cost over the split of a total W (certified).
+* :mod:`.curves` -- V_i(W), the least cost over the split of a total W (certified), with
+  Theorem 1's exact capacity by default (:mod:`.fastcap`: its kernel, compiled).
 * :mod:`.allocate` -- dual decomposition with the certified bracket; the exact knapsack
   where convexity fails.
 * :mod:`.solve` -- the pipeline; :mod:`.distributed` -- in-process or Dask.
