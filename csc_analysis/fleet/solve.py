@@ -66,7 +66,7 @@ class SolveOptions:
     refine: tuple[tuple[int, float], ...] = ((32, 1.25),)
     #: (points, half-width in ln W) of the last pass: a grid graded around each loop's
     #: allocation (:func:`graded_offsets`); None: no such pass
-    graded: tuple[int, float] | None = (128, 1.0)
+    graded: tuple[int, float] | None = (160, 1.0)
     loss_points: int = 512      # loss grid of the cost tables
     gap_tol: float = 1e-2       # status "optimal" when the certified relative gap is below
     chunk: int = 2000           # loops per chunk (at most; smaller on Dask for balance)
