@@ -49,10 +49,20 @@ class ReportGrids:
     certify_subgrid: bool = True
 
 
-def default_grids(fast: bool) -> ReportGrids:
-    """The default grids (``fast``: the coarse CI grids, same code path; there the
-    certificate runs on the sub-grid of :func:`~.certified_grid.subgrid_axes`, 3 points,
-    to keep CI short; in full mode on every point of the main grid)."""
+#: certify every point of the full main grid (True), or its sub-grid of
+#: :func:`~.certified_grid.subgrid_axes` (False, the default): the whole 20 x 20 x 5 grid
+#: to a gap of 1e-3 costs ~45 CPU s per line of rho, ~75 CPU min in all, far beyond the
+#: report's 10 minutes on 2 cores (benchmarks/README.md, "Certified maps"); the sub-grid
+#: fits. ``csc sweep --certify`` certifies any grid, the whole one included, resumably.
+CERTIFY_WHOLE_GRID = False
+
+
+def default_grids(fast: bool, certify_whole: bool | None = None) -> ReportGrids:
+    """The default grids (``fast``: the coarse CI grids, same code path). The certificate
+    runs on the sub-grid of :func:`~.certified_grid.subgrid_axes` (fast: 3 points; full:
+    125), or, with ``certify_whole`` (default :data:`CERTIFY_WHOLE_GRID`), in full mode on
+    every point of the main grid itself."""
+    whole = CERTIFY_WHOLE_GRID if certify_whole is None else bool(certify_whole)
     if fast:
         main = {"control.rho": [0.99, 0.999, 0.9999],
                 "network.d_max_s": [0.06, 0.08, 0.1], "sensing.bits": [4, 6, 8]}
@@ -63,10 +73,11 @@ def default_grids(fast: bool) -> ReportGrids:
             certified=subgrid_axes(main))
     # 20 rho x 20 D_c,max x 5 r = 2,000 points; rho log-spaced in 1 - rho from 1e-2 to
     # 1e-4, so the feasibility edge near Theorem 4's floor (~0.998 at X_0) falls inside
+    main = {"control.rho": np.round(1.0 - np.logspace(-2, -4, 20), 8).tolist(),
+            "network.d_max_s": np.round(np.linspace(0.06, 0.1, 20), 6).tolist(),
+            "sensing.bits": [4, 5, 6, 7, 8]}
     return ReportGrids(
-        main={"control.rho": np.round(1.0 - np.logspace(-2, -4, 20), 8).tolist(),
-              "network.d_max_s": np.round(np.linspace(0.06, 0.1, 20), 6).tolist(),
-              "sensing.bits": [4, 5, 6, 7, 8]},
+        main=main, certified=None if whole else subgrid_axes(main),
         extra={"bandwidth_snr": {"network.total_bandwidth_hz": [0.5e6, 0.75e6, 1e6, 1.5e6,
                                                                 2e6, 3e6],
                                  "uplink.snr_db": [20.0, 25.0, 30.0, 35.0, 40.0]},
