@@ -31,6 +31,16 @@ def table2_unchanged():
     assert _table2().to_dict() == before
 
 
+@pytest.fixture(scope="session")
+def derivation_rows():
+    """Every derivation module's errata rows (``derivations.framework.run_all()``, ~12 s of
+    sympy), computed once per session: test_derivations checks them and the report's errata
+    section (test_report) is built from the same rows."""
+    from derivations.framework import run_all
+
+    return run_all()
+
+
 def crash_scip(monkeypatch) -> None:
     """Make every SCIP model that bounds.global_opt builds raise in optimize() (a crashing
     solver); the model is otherwise the real one."""
@@ -54,3 +64,23 @@ def crash_scip(monkeypatch) -> None:
         return sm
 
     monkeypatch.setattr(go, "build_model", crashing)
+
+
+# --- CPU time per test (CSC_CPU_LOG=path): the suite's budget is judged by CPU time, which a
+# loaded machine does not inflate as it does wall time. Each line: nodeid, CPU [s] of this
+# process and of its waited-for children (subprocesses, notebook kernels), wall [s].
+_CPU_LOG = os.environ.get("CSC_CPU_LOG", "")
+
+
+if _CPU_LOG:
+    import time as _time
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        t0, w0 = os.times(), _time.perf_counter()
+        yield
+        t1, w1 = os.times(), _time.perf_counter()
+        own = (t1.user - t0.user) + (t1.system - t0.system)
+        kids = (t1.children_user - t0.children_user) + (t1.children_system - t0.children_system)
+        with open(_CPU_LOG, "a", encoding="utf-8") as fh:
+            fh.write(f"{item.nodeid}\t{own:.3f}\t{kids:.3f}\t{w1 - w0:.3f}\n")

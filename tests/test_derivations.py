@@ -1,9 +1,10 @@
 """Every derivation module runs, every errata row passes its checks and points somewhere real.
 
 Runs ALL modules of :mod:`derivations` through :func:`derivations.framework.run_all` (once per
-session) and checks the table's integrity: each module has a row, each row a check, each
-``function`` imports, each ``test`` exists, each label is a ``\\label`` of the paper, and the
-committed ``derivations/README.md`` is what :mod:`derivations._make_readme` renders.
+session: conftest's ``derivation_rows``, which the report test reuses) and checks the table's
+integrity: each module has a row, each row a check, each ``function`` imports, each ``test``
+exists, each label is a ``\\label`` of the paper, and the committed ``derivations/README.md``
+is what :mod:`derivations._make_readme` renders.
 """
 
 from __future__ import annotations
@@ -16,15 +17,15 @@ from pathlib import Path
 import pytest
 
 from derivations import _make_readme
-from derivations.framework import VERDICTS, derivation_modules, load_module, run_all
+from derivations.framework import VERDICTS, derivation_modules, load_module
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT.parent / "shared" / "paper" / "paper.tex"
 
 
 @pytest.fixture(scope="module")
-def rows():
-    return run_all()
+def rows(derivation_rows):  # run_all() once per session (conftest; the report reuses it)
+    return derivation_rows
 
 
 def test_every_row_passes(rows):

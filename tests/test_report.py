@@ -7,6 +7,7 @@ can fail.
 
 from __future__ import annotations
 
+import copy
 import json
 import re
 from pathlib import Path
@@ -31,11 +32,19 @@ GRIDS = ReportGrids(main={"control.rho": [0.99, 0.999], "network.d_max_s": [0.08
 
 
 @pytest.fixture(scope="module")
-def report(tmp_path_factory):
+def report(tmp_path_factory, derivation_rows):
     out = tmp_path_factory.mktemp("report")
     sc = table2().with_overrides({"de.max_generations": 40})
-    return build_report(out, scenario=sc, fast=True, grids=GRIDS,
-                        extra_sections=[*DEFAULT_EXTRA_SECTIONS, _extra])
+    import derivations.framework as fw
+
+    def run_all(modules=None):  # the session's run_all() rows (conftest), not a second run
+        assert modules is None
+        return copy.deepcopy(derivation_rows)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(fw, "run_all", run_all)
+        return build_report(out, scenario=sc, fast=True, grids=GRIDS,
+                            extra_sections=[*DEFAULT_EXTRA_SECTIONS, _extra])
 
 
 def _extra(ctx) -> Section:

@@ -187,12 +187,16 @@ def _start_and_interrupt(cmd, chunks: Path, at_least: int, sig: int, log: Path) 
     return proc.wait(timeout=60)
 
 
-def test_ctrl_c_then_sigkill_midway_then_resume_gives_identical_results(tmp_path):
+def test_ctrl_c_then_sigkill_midway_then_resume_gives_identical_results(tmp_path, capsys):
+    """Ctrl-C and SIGKILL of a real ``csc sweep`` process (the signals are what is tested),
+    then the resume in-process through ``main`` (its JSON, not its process, is checked)."""
+    from csc_analysis.cli import main
+
     grid = tmp_path / "g.toml"
     grid.write_text('[sweep]\nchunk_size = 1\nbounds = false\n'
                     '[scenario.set]\n"de.max_generations" = 60\n'
                     '[axes]\n"control.rho" = [0.999, 0.9999]\n'
-                    '"network.d_max_s" = {start = 0.06, stop = 0.1, num = 12}\n')
+                    '"network.d_max_s" = {start = 0.06, stop = 0.1, num = 6}\n')
     store = tmp_path / "killed"
     chunks = store / "chunks"
     log = tmp_path / "stderr.txt"
@@ -206,10 +210,11 @@ def test_ctrl_c_then_sigkill_midway_then_resume_gives_identical_results(tmp_path
     status = _start_and_interrupt(cmd, chunks, n_int + 2, signal.SIGKILL, log)
     assert status == -signal.SIGKILL
     n_done = len(list(chunks.glob("c*.nc")))
-    assert 2 <= n_int < n_done < 24, f"interrupts landed after {n_int}, {n_done} of 24 chunks"
-    out = subprocess.run([*cmd, "--json"], capture_output=True, text=True, check=True)
-    info = json.loads(out.stdout)
-    assert info["chunks_resumed"] == n_done and info["chunks_computed"] == 24 - n_done
+    assert 2 <= n_int < n_done < 12, f"interrupts landed after {n_int}, {n_done} of 12 chunks"
+    capsys.readouterr()
+    assert main([*cmd[3:], "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["chunks_resumed"] == n_done and info["chunks_computed"] == 12 - n_done
     assert not list(chunks.glob(".tmp-*"))
     from csc_analysis.sweep import open_sweep
 
