@@ -84,3 +84,19 @@ if _CPU_LOG:
         kids = (t1.children_user - t0.children_user) + (t1.children_system - t0.children_system)
         with open(_CPU_LOG, "a", encoding="utf-8") as fh:
             fh.write(f"{item.nodeid}\t{own:.3f}\t{kids:.3f}\t{w1 - w0:.3f}\n")
+
+
+# --- pytest-xdist (``-n 2 --dist loadgroup``): each test file runs whole on one worker, so
+# its module-scoped fixtures are built once; test_report joins test_derivations' group (the
+# session's ``derivation_rows``); the notebooks (no shared fixtures) spread one by one.
+_XDIST_GROUPS = {"test_report.py": "derivations", "test_derivations.py": "derivations"}
+_XDIST_UNGROUPED = {"test_notebooks.py"}
+
+
+def pytest_collection_modifyitems(config, items):
+    if not config.pluginmanager.hasplugin("xdist"):
+        return
+    for item in items:
+        name = item.path.name
+        if name not in _XDIST_UNGROUPED:
+            item.add_marker(pytest.mark.xdist_group(_XDIST_GROUPS.get(name, name)))

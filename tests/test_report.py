@@ -22,6 +22,10 @@ from csc_analysis.report.html import Section, esc, render
 from csc_analysis.scenario import table2
 from csc_analysis.sweep import open_sweep
 
+# the module's ``report`` fixture builds the whole report (~35 s of CPU, 2-3 x that in wall
+# time on a loaded machine) inside the setup of the first test that asks for it
+pytestmark = pytest.mark.timeout(300)
+
 GRIDS = ReportGrids(main={"control.rho": [0.99, 0.999], "network.d_max_s": [0.08, 0.1],
                           "sensing.bits": [5, 6]},
                     extra={"bandwidth_snr": {"network.total_bandwidth_hz": [1e6, 1.5e6],
