@@ -16,6 +16,7 @@ import pytest
 from conftest import FAST
 from hypothesis import given
 from hypothesis import strategies as st
+from mpmath_references import load
 
 from csc_analysis.errors import DomainError, InvalidArgumentError
 from csc_analysis.model.links import LN2, LinkParams, effective_capacity
@@ -80,11 +81,28 @@ def _grid():
 GRID = _grid()
 
 
+def _stored(name):
+    """ref_loss / ref_mean on GRID, stored (tests/mpmath_references.py computes them with
+    those functions; ~7 s to recompute); ``test_stored_grid_references_are_the_functions``
+    recomputes three points."""
+    with mpmath.workdps(DPS):
+        return [mpmath.mpf(v) for v in load(name, GRID)]
+
+
+def test_stored_grid_references_are_the_functions():
+    loss, mean = _stored("queues_loss"), _stored("queues_mean")
+    with mpmath.workdps(DPS):
+        for i in (0, 13, len(GRID) - 1):
+            for stored, ref in ((loss[i], ref_loss(*GRID[i])), (mean[i], ref_mean(*GRID[i]))):
+                assert abs(stored - ref) <= 1e-25 * abs(ref), (GRID[i], stored, ref)
+
+
 def test_packet_loss_matches_mpmath_grid():
     u, v, d = (np.array(c) for c in zip(*GRID, strict=True))
     got = packet_loss(u, v, d)
     assert got.shape == (len(GRID),)
-    worst = max(rel(got[i], ref_loss(*p)) for i, p in enumerate(GRID))
+    ref = _stored("queues_loss")
+    worst = max(rel(got[i], ref[i]) for i in range(len(GRID)))
     assert worst <= 1e-12
     # delay_survival is the same tail at any threshold
     np.testing.assert_array_equal(delay_survival(d, u, v), got)
@@ -93,7 +111,8 @@ def test_packet_loss_matches_mpmath_grid():
 def test_mean_delay_matches_mpmath_grid():
     u, v, d = (np.array(c) for c in zip(*GRID, strict=True))
     got = mean_delivered_delay(u, v, d)
-    worst = max(rel(got[i], ref_mean(*p)) for i, p in enumerate(GRID))
+    ref = _stored("queues_mean")
+    worst = max(rel(got[i], ref[i]) for i in range(len(GRID)))
     assert worst <= 1e-12
     assert np.all((got > 0) & (got < d))
 

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from mpmath_references import load
 from scipy.special import exp1, expn
 
 from csc_analysis.model.special import (
@@ -51,7 +52,13 @@ def _scaled_err(got, ref) -> float:
 
 @pytest.fixture(scope="module")
 def mp_grid():
-    return np.array([[float(_mp_log_expectation(a, x)) for x in X_GRID] for a in A_GRID])
+    """_mp_log_expectation on the grid: stored (tests/mpmath_references.py computes it with
+    that function; recomputing all 136 points took ~6 s), three points recomputed here."""
+    grid = np.array(load("special_expint", [A_GRID, X_GRID]), dtype=float)
+    for i, j in ((0, 0), (5, 4), (11, 6)):
+        ref = float(_mp_log_expectation(A_GRID[i], X_GRID[j]))
+        assert abs(grid[i, j] - ref) <= 1e-15 * abs(ref), (A_GRID[i], X_GRID[j])
+    return grid
 
 
 def test_grid_against_mpmath_expint(mp_grid):
