@@ -11,4 +11,6 @@ if ! command -v chromium >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
     apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y chromium
 fi
 .venv/bin/ruff check csc_analysis derivations tests benchmarks
-CSC_FAST=1 .venv/bin/python -m pytest -q "$@"
+# Two pytest-xdist workers (CSC_TEST_WORKERS=0: one process), each test file whole on one worker
+# (tests/conftest.py groups them): about half the wall time on 2 cores (benchmarks/README.md).
+CSC_FAST=1 .venv/bin/python -m pytest -q -n "${CSC_TEST_WORKERS:-2}" --dist loadgroup "$@"

@@ -93,7 +93,17 @@ _XDIST_GROUPS = {"test_report.py": "derivations", "test_derivations.py": "deriva
 _XDIST_UNGROUPED = {"test_notebooks.py"}
 
 
+#: module-scoped fixtures that keep processes running (test_sweep's loopback Dask cluster):
+#: the tests that use them run last in their module, so the processes end right after them
+_LAST_IN_MODULE = {"loopback_cluster"}
+
+
 def pytest_collection_modifyitems(config, items):
+    first = {}
+    for item in items:
+        first.setdefault(item.path, len(first))
+    items.sort(key=lambda it: (first[it.path],
+                               bool(_LAST_IN_MODULE.intersection(getattr(it, "fixturenames", ())))))
     if not config.pluginmanager.hasplugin("xdist"):
         return
     for item in items:

@@ -45,8 +45,13 @@ def report(tmp_path_factory, derivation_rows):
         assert modules is None
         return copy.deepcopy(derivation_rows)
 
+    from csc_analysis.report import certified_grid
+
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(fw, "run_all", run_all)
+        # SCIP's limit is wall time: the fast mode's 2 s per sub-grid point (~0.5 s on a quiet
+        # machine) ran out on a loaded one (status time_limit instead of optimal)
+        mp.setattr(certified_grid, "TIME_LIMIT_FAST_S", 20.0)
         return build_report(out, scenario=sc, fast=True, grids=GRIDS,
                             extra_sections=[*DEFAULT_EXTRA_SECTIONS, _extra])
 
