@@ -7,6 +7,7 @@ can fail.
 
 from __future__ import annotations
 
+import copy
 import json
 import re
 from pathlib import Path
@@ -21,6 +22,10 @@ from csc_analysis.report.html import Section, esc, render
 from csc_analysis.scenario import table2
 from csc_analysis.sweep import open_sweep
 
+# the module's ``report`` fixture builds the whole report (~35 s of CPU, 2-3 x that in wall
+# time on a loaded machine) inside the setup of the first test that asks for it
+pytestmark = pytest.mark.timeout(300)
+
 GRIDS = ReportGrids(main={"control.rho": [0.99, 0.999], "network.d_max_s": [0.08, 0.1],
                           "sensing.bits": [5, 6]},
                     extra={"bandwidth_snr": {"network.total_bandwidth_hz": [1e6, 1.5e6],
@@ -31,11 +36,24 @@ GRIDS = ReportGrids(main={"control.rho": [0.99, 0.999], "network.d_max_s": [0.08
 
 
 @pytest.fixture(scope="module")
-def report(tmp_path_factory):
+def report(tmp_path_factory, derivation_rows):
     out = tmp_path_factory.mktemp("report")
     sc = table2().with_overrides({"de.max_generations": 40})
-    return build_report(out, scenario=sc, fast=True, grids=GRIDS,
-                        extra_sections=[*DEFAULT_EXTRA_SECTIONS, _extra])
+    import derivations.framework as fw
+
+    def run_all(modules=None):  # the session's run_all() rows (conftest), not a second run
+        assert modules is None
+        return copy.deepcopy(derivation_rows)
+
+    from csc_analysis.report import certified_grid
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(fw, "run_all", run_all)
+        # SCIP's limit is wall time: the fast mode's 2 s per sub-grid point (~0.5 s on a quiet
+        # machine) ran out on a loaded one (status time_limit instead of optimal)
+        mp.setattr(certified_grid, "TIME_LIMIT_FAST_S", 20.0)
+        return build_report(out, scenario=sc, fast=True, grids=GRIDS,
+                            extra_sections=[*DEFAULT_EXTRA_SECTIONS, _extra])
 
 
 def _extra(ctx) -> Section:
