@@ -216,7 +216,7 @@ def test_summary_opens_the_page_with_linked_numbered_headlines(report):
     assert any(f"at {int(feas.sum())} of {feas.size} points" in h.text for h in report.headlines)
     # the sections added through build_report's hook feed it too (the test's own "extra"
     # section comes ninth of nine and falls past the eighth headline)
-    assert {"certify", "fleet"} <= {h.evidence for h in report.headlines}
+    assert {"certify", "fleet"} <= {h.evidence.split("-")[0] for h in report.headlines}
 
 
 def test_errata_table_is_collapsible_and_page_is_offline(report):

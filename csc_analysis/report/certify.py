@@ -57,6 +57,10 @@ def certify_point(sc: Scenario, time_limit_s: float) -> dict:
     de_gap = ((de_cost - res.lower) / de_cost if de_cost and np.isfinite(res.lower)
               else None)
     convex = res.checks.get("convex_lower_bound")
+    if convex is None:  # the certificate skipped its cross-check (its time limit was spent)
+        from ..bounds.lower_bound import p1_lower_bound
+
+        convex = float(p1_lower_bound(prob).value)
     convex_gap = ((de_cost - convex) / de_cost if de_cost and convex is not None
                   and np.isfinite(convex) else None)
     # the maps' bound: the McCormick relaxation branched on K (bounds.gain_branch), at most

@@ -158,6 +158,14 @@ def fleet_section(sc: Scenario, out: Path, fast: bool, progress: bool) -> Sectio
             "not mean-square stable at the loss its split really gives them (P1 does not "
             "ask for stability).")
     head = _headline(res, n)
+    # at most four findings (the report's rule): the set-up and cost; the capacity and
+    # what sizing with the closed form changes; the shares and the price; the baselines
+    setup, capacity, shares, *more = findings
+    more_d = more[1:] if derived is not None else more
+    price = [f for f in more_d if f.startswith("The marginal price")]
+    base = [f for f in more_d if not f.startswith("The marginal price")]
+    findings = [setup, " ".join([capacity, *([derived] if derived else [])]),
+                " ".join([shares, *price]), *([" ".join(base)] if base else [])]
     return Section("fleet", title, tuple(findings), body, tuple(figs),
                    seconds=time.perf_counter() - t0,
                    data={"total_cost": res.total_cost, "lower_bound": a.lower, "gap": a.gap,
