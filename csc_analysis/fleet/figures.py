@@ -3,6 +3,7 @@ iterations, the cost distribution against the baselines."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +12,8 @@ import numpy as np
 def _plt():
     import matplotlib
 
-    matplotlib.use("Agg", force=False)
+    if not os.environ.get("MPLBACKEND"):  # keep a chosen backend (a notebook's inline one)
+        matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
     return plt

@@ -20,6 +20,7 @@ use these functions.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -164,7 +165,8 @@ def subgrid_figure(records: list[dict], path: str | Path | None = None,
     too. ``gap``: the requested gap, drawn as a dotted line."""
     import matplotlib
 
-    matplotlib.use("Agg")
+    if not os.environ.get("MPLBACKEND"):  # keep a chosen backend (a notebook's inline one)
+        matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from .maps import OKABE_ITO

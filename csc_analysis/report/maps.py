@@ -26,6 +26,7 @@ data (where the feasibility edge lies, the range of the quantity).
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -124,7 +125,8 @@ class Panel:
 def _pyplot():
     import matplotlib
 
-    matplotlib.use("Agg")
+    if not os.environ.get("MPLBACKEND"):  # keep a chosen backend (a notebook's inline one)
+        matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     return plt
