@@ -50,7 +50,7 @@ class ReproduceOptions:
     trials, steps, seed : Monte Carlo (seed also keys each trial's stream).
     optimizer, design_seed, variant : how P1 is solved (``improved`` DE, seed, closed forms).
     resolve_every : 0 = P1 once at the initial estimate; k > 0 re-solves every k steps,
-        batched over trials and warm-started (slow: a DE solve per trial and re-solve).
+    batched over trials and warm-started (slow: a DE solve per trial and re-solve).
     baseline : also simulate the loss-aware LQ baseline.
     """
 

@@ -48,9 +48,10 @@ core (Intel Xeon, numpy 2.4); 1e6 points log-uniform over a in [1e-3, 1e6] and x
 [1e-6, 1e3]: 0.37 s (same command with those ranges). Command::
 
     /work/venv/bin/python -m timeit -n 3 -r 5 -s "import numpy as np; \
-from csc_analysis.model.special import log_rayleigh_attenuation as f; \
-r = np.random.default_rng(0); a = 10**r.uniform(np.log10(2.9e3), np.log10(8.7e4), 10**6); \
-x = 10**r.uniform(np.log10(5e-4), -3, 10**6)" "f(a, x)"
+        from csc_analysis.model.special import log_rayleigh_attenuation as f; \
+        r = np.random.default_rng(0); \
+        a = 10**r.uniform(np.log10(2.9e3), np.log10(8.7e4), 10**6); \
+        x = 10**r.uniform(np.log10(5e-4), -3, 10**6)" "f(a, x)"
 
 References
 ----------

@@ -87,14 +87,14 @@ SectionBuilder = Callable[[ReportContext], Section]
 
 
 def certification(ctx: ReportContext) -> Section:
-    """The certified global optimum of P1 at the headline points (:mod:`.certify`)."""
+    """The certified global optimum of P1 at the headline points (:mod:`csc_analysis.report.certify`)."""
     with phase("certification (SCIP)", ctx.progress):
         return certification_section(ctx.scenario, ctx.out, ctx.fast, ctx.progress,
                                      certified=ctx.certified, main=ctx.main)
 
 
 def fleet(ctx: ReportContext) -> Section:
-    """The bandwidth allocation of a fleet of Table II loops (:mod:`.fleet`)."""
+    """The bandwidth allocation of a fleet of Table II loops (:mod:`csc_analysis.report.fleet`)."""
     with phase("fleet allocation", ctx.progress):
         return fleet_section(ctx.scenario, ctx.out, ctx.fast, ctx.progress)
 

@@ -409,7 +409,7 @@ class TandemTrace:
     """Per-packet times of one simulation, arrays of shape (rows, K) [s] / [bit].
 
     ``rows`` = loads x replications (row ``l * replications + i``). Warm-up is *not*
-    removed here; :meth:`kept` gives the mask of the packets that count.
+    removed here; :meth:`after_warmup` keeps the packets that count.
     """
 
     arrival_s: np.ndarray
