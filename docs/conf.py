@@ -94,13 +94,10 @@ html_theme_options = {
     "footer_start": ["copyright"],
     "footer_end": ["sphinx-version"],
 }
+# the theme's colour mode; left unset, its script logs "invalid theme mode" as a console error
+html_context = {"default_mode": "auto"}
 html_show_sourcelink = False
 html_copy_source = False
-# MathJax 2 from the installed jupyter-server-mathjax wheel (csc_docs copies it into
-# _static/mathjax): the site needs no network.
-mathjax_path = "mathjax/MathJax.js?config=TeX-AMS-MML_HTMLorMML-full"
-mathjax2_config = {"tex2jax": {"inlineMath": [["\\(", "\\)"]],
-                               "displayMath": [["\\[", "\\]"]], "processEscapes": True},
-                   "HTML-CSS": {"availableFonts": [], "preferredFont": None, "imageFont": None,
-                                "webFont": "STIX-Web"},
-                   "menuSettings": {"zoom": "None"}, "showMathMenu": False}
+# MathJax 3 (SVG output: no web fonts to load) from the installed sphinx-mathjax-offline
+# wheel, copied into _static/mathjax by csc_docs: the site needs no network.
+mathjax_path = "mathjax/tex-svg.js"

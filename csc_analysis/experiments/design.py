@@ -9,8 +9,8 @@ could have met P1c at X_0.)
 
 The baseline is the optimal static gain under i.i.d. actuator loss at the same bandwidth split
 (and hence the same loss) as the P1 design
-(:func:`csc_analysis.bounds.loss_aware.loss_aware_gain`, modified Riccati equation of Schenato et al. 2007), simulated under the
-same random draws (common random numbers).
+(:func:`csc_analysis.bounds.loss_aware.loss_aware_gain`, modified Riccati equation of
+Schenato et al. 2007), simulated under the same random draws (common random numbers).
 """
 
 from __future__ import annotations

@@ -136,6 +136,23 @@ def effective_capacity(bandwidth_hz, link: LinkParams, variant: str = "derived")
     ------
     DomainError
         For the closed forms when ``theta W / ln 2 <= 1`` (no NaN is returned).
+
+    Examples
+    --------
+    Table II's uplink (30 dB, theta = 0.02 1/bit) at 1 MHz, exact, against the formula above
+    evaluated by mpmath; the QoS exponent leaves a small part of the ergodic capacity, which
+    bounds the effective capacity for every theta:
+
+    >>> import math, mpmath
+    >>> from csc_analysis.model.links import LinkParams, effective_capacity, ergodic_capacity
+    >>> up = LinkParams(theta=0.02, snr_linear=1e3)
+    >>> c = effective_capacity(1e6, up, variant="exact")
+    >>> a, x = 0.02 * 1e6 / math.log(2), 1e-3
+    >>> ref = -mpmath.log(x * mpmath.exp(x) * mpmath.expint(a, x)) / 0.02
+    >>> math.isclose(float(c), float(ref), rel_tol=1e-12)
+    True
+    >>> bool(c < ergodic_capacity(1e6, up))
+    True
     """
     check_variant(variant)
     w = check_positive("bandwidth_hz", bandwidth_hz, "Hz")

@@ -160,6 +160,18 @@ def packet_loss(mu_u, mu_d, d_max_s, variant: str = "derived") -> np.ndarray:
     d_max_s : loss threshold D_c,max [s], > 0.
     variant : ``"printed"`` (as typeset; NaN at mu_u = mu_d, inaccurate near it) or
         ``"derived"`` / ``"exact"`` (the stable form; exact under the model).
+
+    Examples
+    --------
+    At equal rates the printed form is 0/0; the stable form gives the Erlang-2 tail
+    ``e^(-m) (1 + m)``, here ``m = D mu = 1``:
+
+    >>> import math
+    >>> from csc_analysis.model.queues import packet_loss
+    >>> math.isclose(float(packet_loss(10.0, 10.0, 0.1)), 2 * math.exp(-1), rel_tol=1e-14)
+    True
+    >>> float(packet_loss(10.0, 10.0, 0.1, variant="printed"))
+    nan
     """
     v = closed_form(variant)
     mu_u, mu_d, d = _check_rates(mu_u, mu_d, d_max_s)

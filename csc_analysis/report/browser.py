@@ -7,7 +7,8 @@ sandbox-less CI container needs, loads the page, and records
   exceptions (``Runtime.exceptionThrown``) and browser log entries of level ``error``
   (``Log.entryAdded``: failed image or script loads, CSP violations);
 * every ``<img>``: complete, natural width and height (> 0 means decoded and rendered);
-* a full-page PNG screenshot (``Page.captureScreenshot``).
+* a full-page PNG screenshot (``Page.captureScreenshot``);
+* every link's resolved ``href`` (``links``; the documentation's check follows them).
 
 Needs the ``websocket-client`` package (test extra) and a ``chromium`` binary.
 """
@@ -40,6 +41,7 @@ class BrowserCheck:
     screenshot: Path
     title: str
     dom_check: dict
+    links: tuple[str, ...] = ()
 
     @property
     def broken_images(self) -> tuple[dict, ...]:
@@ -159,7 +161,7 @@ def check_in_browser(page: str | Path, screenshot: str | Path, *, timeout_s: flo
               "i.naturalWidth, naturalHeight: i.naturalHeight})), check: (function(){var e = "
               "document.getElementById('csc-image-check'); return e ? {images: "
               "e.getAttribute('data-images'), broken: e.getAttribute('data-broken'), text: "
-              "e.textContent} : {};})()})")
+              "e.textContent} : {};})(), links: Array.from(document.links).map(a => a.href)})")
         res = cdp.call("Runtime.evaluate", expression=js, returnByValue=True)
         info = json.loads(res["result"]["value"])
         metrics = cdp.call("Page.getLayoutMetrics")
@@ -175,7 +177,7 @@ def check_in_browser(page: str | Path, screenshot: str | Path, *, timeout_s: flo
         except Exception:  # the browser may drop the socket while closing
             pass
         return BrowserCheck(tuple(errors), tuple(info["images"]), screenshot, info["title"],
-                            info["check"])
+                            info["check"], tuple(info["links"]))
     finally:
         if cdp is not None:
             try:

@@ -87,7 +87,8 @@ SectionBuilder = Callable[[ReportContext], Section]
 
 
 def certification(ctx: ReportContext) -> Section:
-    """The certified global optimum of P1 at the headline points (:mod:`csc_analysis.report.certify`)."""
+    """The certified global optimum of P1 at the headline points
+    (:mod:`csc_analysis.report.certify`)."""
     with phase("certification (SCIP)", ctx.progress):
         return certification_section(ctx.scenario, ctx.out, ctx.fast, ctx.progress,
                                      certified=ctx.certified, main=ctx.main)

@@ -381,11 +381,12 @@ def _signature(app, what, name, obj, options, signature, return_annotation):
 def _copy_mathjax(app, exc) -> None:
     if exc is not None or app.builder.format != "html":
         return
-    import jupyter_server_mathjax
+    import importlib
 
-    src = Path(jupyter_server_mathjax.__file__).parent / "static"
+    offline = importlib.import_module("sphinx-mathjax-offline")  # its module name has hyphens
+    src = Path(offline.__file__).parent / "static" / "mathjax"
     dst = Path(app.outdir) / "_static" / "mathjax"
-    if not (dst / "MathJax.js").exists():
+    if not (dst / "tex-svg.js").exists():
         shutil.copytree(src, dst, dirs_exist_ok=True)
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -103,6 +104,7 @@ def execute_one(src: str, dst: str) -> dict:
     except Exception as exc:  # kernel died, timeout at start-up: still one line, no trace
         error = f"{type(exc).__name__}: {exc}"
     replaced = _static_widgets(nb, client.widget_state)
+    shutil.rmtree(work, ignore_errors=True)
     nb.metadata.setdefault("csc_docs", {}).update(
         {"executed_fast": True, "seconds": round(time.perf_counter() - t0, 1),
          "widget_views_made_static": replaced})
