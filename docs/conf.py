@@ -21,7 +21,7 @@ import csc_analysis  # noqa: E402
 
 project = "csc_analysis"
 author = "the csc_analysis developers"
-copyright = "the csc_analysis developers"  # noqa: A001
+copyright = "the csc_analysis developers"
 release = version = csc_analysis.__version__
 
 extensions = [
@@ -59,8 +59,8 @@ _BUILTINS = ("None", "True", "False", "int", "float", "complex", "bool", "str", 
 # the README's sections, included in the user guide, start at their own heading level
 suppress_warnings = ["myst.header"]
 nitpick_ignore_regex = [
-    (r"py:.*", r"(%s)(\..*)?" % "|".join(_EXTERNAL)),
-    (r"py:.*", r"(%s)" % "|".join(_BUILTINS)),
+    (r"py:.*", rf"({'|'.join(_EXTERNAL)})(\..*)?"),
+    (r"py:.*", rf"({'|'.join(_BUILTINS)})"),
     # private names (a leading underscore) are not part of the API reference by design
     (r"py:.*", r"(.*\.)?_[A-Za-z]\w*(\..*)?"),
 ]
@@ -86,14 +86,16 @@ csc_docs_workers = int(os.environ.get("CSC_DOCS_NOTEBOOK_WORKERS", "2"))
 # --- HTML --------------------------------------------------------------------------------------
 html_theme = "pydata_sphinx_theme"
 html_title = f"csc_analysis {release}"
-html_static_path = ["_static"]
 html_theme_options = {
     "navigation_with_keys": False,
     "show_toc_level": 2,
     "navbar_align": "left",
     "footer_start": ["copyright"],
     "footer_end": ["sphinx-version"],
+    # the errata table is wide: no page outline beside it
+    "secondary_sidebar_items": {"**": ["page-toc"], "generated/errata": []},
 }
+html_sidebars = {"generated/errata": []}
 # the theme's colour mode; left unset, its script logs "invalid theme mode" as a console error
 html_context = {"default_mode": "auto"}
 html_show_sourcelink = False

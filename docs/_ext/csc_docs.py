@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import ast
 import json
+import logging as logging_
 import os
 import re
 import shutil
@@ -32,6 +33,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from functools import cache
 from pathlib import Path
 
 from docutils import nodes
@@ -90,6 +92,17 @@ def _test_label(test: str) -> str:
     return "test-" + Path(file).stem.replace("_", "-") + "-" + name.replace("_", "-")
 
 
+def _row_anchors(rows: list[dict]) -> list[str]:
+    """One anchor per row: ``erratum-<label>``, then ``-2``, ``-3`` for a repeated label."""
+    seen: dict[str, int] = {}
+    out = []
+    for r in rows:
+        slug = re.sub(r"[^a-z0-9]+", "-", r["label"].lower()).strip("-")
+        k = seen[slug] = seen.get(slug, 0) + 1
+        out.append(f"erratum-{slug}" + ("" if k == 1 else f"-{k}"))
+    return out
+
+
 def errata_page(rows: list[dict]) -> str:
     """The errata page (MyST) for the rows of :func:`derivations.framework.run_all`."""
     from collections import Counter
@@ -106,24 +119,23 @@ def errata_page(rows: list[dict]) -> str:
            f"{len(rows)} findings on {len({r['label'] for r in rows})} labels: "
            + ", ".join(f"{n} {v}" for v, n in sorted(counts.items())) + "; "
            + (f"checks failed: {', '.join(failed)}." if failed else "every check passed."), "",
-           "| label | verdict | effect | effect on | check | derivation | function | test |",
-           "|---|---|---|---|---|---|---|---|"]
-    for r in rows:
+           "| label | verdict | effect | check | derivation | function | test |",
+           "|---|---|---|---|---|---|---|"]
+    anchors = _row_anchors(rows)
+    for r, anchor in zip(rows, anchors, strict=True):
         mod = Path(r["derivation"]).with_suffix("").as_posix().replace("/", ".")
         effect = "undefined" if r["effect"] is None else f"{r['effect']:+.2e}"
         name = r["test"].partition("::")[2]
         out.append("| " + " | ".join([
-            f"[`{r['label']}`](#erratum-{r['label'].lower()})", r["verdict"], effect,
-            _cell(r["effect_note"]), r["check"], f"{{py:mod}}`~{mod}`",
-            f"{{py:obj}}`~{r['function']}`", f"{{ref}}`{name} <{_test_label(r['test'])}>`"])
-            + " |")
+            f"[`{r['label']}`](#{anchor})", r["verdict"], effect, r["check"],
+            f"{{py:mod}}`~{mod}`", f"{{py:obj}}`~{r['function']}`",
+            f"{{ref}}`{name} <{_test_label(r['test'])}>`"]) + " |")
     out += ["", "## The findings", ""]
-    seen: dict[str, int] = {}
-    for r in rows:
-        k = seen[r["label"]] = seen.get(r["label"], 0) + 1
-        anchor = f"erratum-{r['label'].lower()}" + ("" if k == 1 else f"-{k}")
-        out += [f"({anchor})=", f"### `{r['label']}`" + ("" if k == 1 else f" ({k})"), "",
-                f"**{r['verdict']}** -- {r['note']}", "",
+    for r, anchor in zip(rows, anchors, strict=True):
+        k = anchor.rsplit("-", 1)[-1]
+        out += [f"({anchor})=", f"### `{r['label']}`" + (f" ({k})" if k.isdigit() else ""),
+                "", f"**{r['verdict']}** -- {r['note']}", "",
+                f"Effect at Table II: {r['effect_note'] or 'none stated'}.", "",
                 f"Printed: ${r['printed']}$", "", f"Derived: ${r['derived']}$", "",
                 "Checks: " + "; ".join(f"{c['name']} ({'passed' if c['passed'] else 'FAILED'})"
                                        for c in r["checks"]) + ".", ""]
@@ -203,7 +215,7 @@ def _on_builder_inited(app) -> None:
                                       str(res)], res))
     t0 = time.perf_counter()
     done = _run_jobs(jobs, app.config.csc_docs_workers)
-    for name, argv, res in jobs:
+    for name, _argv, res in jobs:
         d = done[name]
         if name == "errata":
             if d["rc"] != 0:
@@ -349,7 +361,8 @@ def _public_constants(modname: str, documented) -> list[str]:
 
 class ConstantsDirective(SphinxDirective):
     """``.. csc-constants:: module``: document the module's undocumented public constants
-    (``autodata`` with their values), so that ``:data:`` references to them resolve."""
+    (``py:data`` with their values and ``#:`` comments or docstrings), so that ``:data:``
+    references to them resolve."""
 
     required_arguments = 1
 
@@ -361,9 +374,19 @@ class ConstantsDirective(SphinxDirective):
         names = _public_constants(modname, lambda n: f"{modname}.{n}" in objects)
         if not names:
             return []
+        from sphinx.pycode import ModuleAnalyzer
+
+        try:
+            docs = ModuleAnalyzer.for_module(modname).find_attr_docs()
+        except Exception:  # no source: no comments to show
+            docs = {}
+        mod = sys.modules[modname]
         lines = [".. rubric:: Constants", ""]
         for n in names:
-            lines += [f".. autodata:: {modname}.{n}", "   :no-index-entry:", ""]
+            value = " ".join(repr(getattr(mod, n, None)).split())
+            value = value if len(value) <= 90 else value[:87] + "..."
+            lines += [f".. py:data:: {n}", "   :no-index-entry:", f"   :value: {value}", ""]
+            lines += ["   " + line for line in docs.get(("", n), [])] + [""]
         node = nodes.container()
         self.state.nested_parse(StringList(lines, source=self.get_source_info()[0]),
                                 self.content_offset, node)
@@ -390,7 +413,58 @@ def _copy_mathjax(app, exc) -> None:
         shutil.copytree(src, dst, dirs_exist_ok=True)
 
 
+_DOCSTRING_AT = re.compile(r"^(?P<path>.+\.py):docstring of (?P<name>[\w.]+):(?P<line>\d+)$")
+
+
+@cache
+def _docstring_line(path: str, name: str) -> int | None:
+    """First line of the docstring of ``name`` (dotted, module first) in ``path``."""
+    import importlib
+
+    parts = name.split(".")
+    for i in range(len(parts), 0, -1):  # the longest importable prefix is the module
+        try:
+            importlib.import_module(".".join(parts[:i]))
+        except ImportError:
+            continue
+        qual = parts[i:]
+        break
+    else:
+        return None
+    try:
+        node = ast.parse(Path(path).read_text())
+    except (OSError, SyntaxError):
+        return None
+    for q in qual:
+        node = next((n for n in getattr(node, "body", []) if getattr(n, "name", None) == q
+                     and isinstance(n, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef)),
+                    None)
+        if node is None:
+            return None
+    body = getattr(node, "body", [])
+    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+        return body[0].lineno
+    return None
+
+
+class _DocstringLocation(logging_.Filter):
+    """Warnings in a docstring also name the source line where that docstring starts:
+    ``queues.py:147 (docstring of ...packet_loss, line 2)``, a location an editor opens."""
+
+    def filter(self, record) -> bool:
+        loc = getattr(record, "location", None)
+        m = _DOCSTRING_AT.match(loc) if isinstance(loc, str) else None
+        if m:
+            start = _docstring_line(m["path"], m["name"])
+            if start is not None:
+                record.location = (f"{m['path']}:{start} (docstring of {m['name']}, "
+                                   f"line {m['line']})")
+        return True
+
+
 def setup(app):
+    for handler in logging_.getLogger("sphinx").handlers:  # after Sphinx's own translator
+        handler.addFilter(_DocstringLocation())
     app.add_config_value("csc_docs_workers", 2, "env")
     app.connect("builder-inited", _on_builder_inited, priority=400)  # before autosummary
     app.add_directive("csc-constants", ConstantsDirective)
