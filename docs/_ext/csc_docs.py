@@ -188,6 +188,16 @@ def cli_page() -> str:
     return "\n".join(out)
 
 
+def _where(relpath: str, needle: str) -> str:
+    """``/abs/path:line`` of the first line of ``relpath`` holding ``needle`` (else line 1)."""
+    path = ROOT / relpath
+    try:
+        lines = path.read_text().splitlines()
+    except OSError:
+        return f"{path}:1"
+    return f"{path}:{next((i for i, t in enumerate(lines, 1) if needle in t), 1)}"
+
+
 def _write(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     if not path.exists() or path.read_text() != text:
@@ -210,6 +220,7 @@ def _on_builder_inited(app) -> None:
                      errata_json))
     for src, dst in notebook_jobs(gen / "notebooks", reuse=reuse):
         res = results / (Path(src).stem + ".json")
+        res.unlink(missing_ok=True)  # never read a previous run's verdict
         jobs.insert(1 if jobs and Path(src).name.startswith("01") else len(jobs),
                     (Path(src).name, [sys.executable, str(HERE / "csc_notebooks.py"), src, dst,
                                       str(res)], res))
@@ -220,7 +231,8 @@ def _on_builder_inited(app) -> None:
         if name == "errata":
             if d["rc"] != 0:
                 log.error("derivations.framework.run_all() failed: %s", d["stderr"],
-                          location="derivations/framework.py", type="csc", subtype="errata")
+                          location=_where("derivations/framework.py", "def run_all"),
+                          type="csc", subtype="errata")
             continue
         r = json.loads(res.read_text()) if res.exists() else {
             "error": d["stderr"] or f"exit {d['rc']}", "cell": None}
@@ -236,15 +248,16 @@ def _on_builder_inited(app) -> None:
     rows = json.loads(errata_json.read_text()) if errata_json.exists() else []
     for r in rows:
         if r["check"] != "passed":
-            log.error("errata row %s: a check failed", r["label"], location=r["derivation"],
-                      type="csc", subtype="errata")
+            log.error("errata row %s: a check failed", r["label"],
+                      location=_where(r["derivation"], r["label"]), type="csc", subtype="errata")
     _CITED.clear()
     _CITED.update(r["function"] for r in rows)
     _write(gen / "errata.md", errata_page(rows))
     text, missing = tests_page(rows)
     for m in missing:
         log.error("the errata cite a test that does not exist: %s", m,
-                  location=next(r["derivation"] for r in rows if r["test"] == m),
+                  location=next(_where(r["derivation"], m.partition("::")[2])
+                                for r in rows if r["test"] == m),
                   type="csc", subtype="errata")
     _write(gen / "tests.md", text)
     _write(gen / "cli_commands.md", cli_page())
