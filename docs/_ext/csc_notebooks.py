@@ -72,7 +72,8 @@ def execute_one(src: str, dst: str) -> dict:
     """Execute notebook ``src`` in fast mode, write it with outputs to ``dst``.
 
     Runs in a worker process. Returns ``{"name", "seconds", "error", "cell"}``; ``error`` is
-    None on success, else the error's name, message and the cell's source head."""
+    None on success, else the error's name and value and the failing line's head; ``cell``
+    is the failing cell's number, counted from 1 over all cells."""
     import nbformat
     from nbclient.exceptions import CellExecutionError, CellTimeoutError
 
@@ -96,11 +97,15 @@ def execute_one(src: str, dst: str) -> dict:
     error, cell = None, None
     try:
         client.execute()
-    except (CellExecutionError, CellTimeoutError) as exc:
-        error = str(exc).strip().splitlines()
-        error = "\n".join(error[-12:])
-        cell = next((i for i, c in enumerate(nb.cells) if c.cell_type == "code"
+    except CellExecutionError as exc:  # the error's name and value, not its traceback
+        error = f"{exc.ename}: {exc.evalue}"
+        cell = next((i + 1 for i, c in enumerate(nb.cells) if c.cell_type == "code"
                      and any(o.get("output_type") == "error" for o in c.outputs)), None)
+        if cell is not None:
+            first = next((t for t in nb.cells[cell - 1].source.splitlines() if t.strip()), "")
+            error += f" (the cell begins {first.strip()[:80]!r})"
+    except CellTimeoutError as exc:
+        error = " ".join(str(exc).split())[:300]
     except Exception as exc:  # kernel died, timeout at start-up: still one line, no trace
         error = f"{type(exc).__name__}: {exc}"
     replaced = _static_widgets(nb, client.widget_state)
@@ -109,7 +114,10 @@ def execute_one(src: str, dst: str) -> dict:
         {"executed_fast": True, "seconds": round(time.perf_counter() - t0, 1),
          "widget_views_made_static": replaced})
     Path(dst).parent.mkdir(parents=True, exist_ok=True)
-    nbformat.write(nb, dst)
+    if error is None:
+        nbformat.write(nb, dst)
+    else:  # no page from a failed run, and nothing for CSC_DOCS_REUSE to keep
+        Path(dst).unlink(missing_ok=True)
     return {"name": Path(src).name, "seconds": time.perf_counter() - t0, "error": error,
             "cell": cell}
 
