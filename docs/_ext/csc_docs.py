@@ -188,6 +188,24 @@ def cli_page() -> str:
     return "\n".join(out)
 
 
+def _importable(dotted: str) -> bool:
+    """Whether ``dotted`` (module path, then attributes) names an existing object."""
+    import importlib
+
+    parts = dotted.split(".")
+    for i in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:i]))
+        except ImportError:
+            continue
+        for attr in parts[i:]:
+            if not hasattr(obj, attr):
+                return False
+            obj = getattr(obj, attr)
+        return True
+    return False
+
+
 def _where(relpath: str, needle: str) -> str:
     """``/abs/path:line`` of the first line of ``relpath`` holding ``needle`` (else line 1)."""
     path = ROOT / relpath
@@ -260,6 +278,11 @@ def _on_builder_inited(app) -> None:
                                 for r in rows if r["test"] == m),
                   type="csc", subtype="errata")
     _write(gen / "tests.md", text)
+    for r in rows:
+        if not _importable(r["function"]):
+            log.error("the errata cite a function that does not exist: %s", r["function"],
+                      location=_where(r["derivation"], f'"{r["function"]}"'),
+                      type="csc", subtype="errata")
     _write(gen / "cli_commands.md", cli_page())
 
 
