@@ -220,7 +220,7 @@ def reachable_loss(problem: P1Problem, *, instance: int = 0, cells: int = 4096,
         used instead of :func:`~csc_analysis.bounds.bandwidth.optimal_split`; its split is
         re-verified like any other candidate; ``eps_lower`` stays a valid lower end
         whatever split is given (the split only decides which cells are refined).
-    deadline : a :func:`time.perf_counter` value after which no further refinement round
+    deadline : a ``time.perf_counter()`` value after which no further refinement round
         starts (``eps_lower`` stays valid, only wider). Each round refines at most
         :data:`MAX_REFINED_CELLS` cells (those of lowest bound), so time and memory stay
         bounded where the loss is flat along the budget line (tiny D_c,max: eps ~ 1

@@ -220,8 +220,8 @@ def simulate_side_by_side(scenario, designs: Sequence, options: SimulationOption
     Parameters
     ----------
     scenario : :class:`~csc_analysis.scenario.Scenario`.
-    designs : sequence of :class:`DesignSpec` (or dicts / tuples ``(name, gain, w_u, w_d,
-        loss)``), names distinct; the loss must be the loss at (W_u, W_d) within
+    designs : sequence of :class:`DesignSpec` (or dicts, or tuples of name, gain, W_u, W_d
+        and loss), names distinct; the loss must be the loss at (W_u, W_d) within
         :data:`LOSS_ATOL` (Theorems 1-2 in ``variant``), the one the simulated loop runs at.
     options : Monte-Carlo protocol (default :func:`default_options`); the same draws serve
         every design.

@@ -14,8 +14,8 @@ residual (<= 0 is met)    label       meaning
                                       forms of Theorem 1 need theta W / ln 2 > 1, every
                                       queue a positive service rate
 ``mean_square``           (beyond)    r(T_K(eps_c)) - rho, the exact mean-square rate
-                                      (:mod:`.stability`), for the stability conditions
-                                      ``"mean_square"`` and ``"both"``
+                                      (:mod:`csc_analysis.model.stability`), for the
+                                      stability conditions ``"mean_square"``, ``"both"``
 ========================  ==========  ====================================================
 
 Which constraints a problem has depends on :attr:`P1Problem.stability`
@@ -110,7 +110,7 @@ class P1Problem:
     gain_bound: float = 10.0
     variant: str = "derived"
     names: tuple[str, ...] = field(default=())
-    stability: str = THEOREM4     # the convergence condition (:mod:`.stability`)
+    stability: str = THEOREM4     # the convergence condition (:mod:`csc_analysis.model.stability`)
 
     def __post_init__(self) -> None:
         check_stability(self.stability)

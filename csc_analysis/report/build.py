@@ -112,7 +112,8 @@ def certification(ctx: ReportContext) -> Section:
 
 
 def stability(ctx: ReportContext) -> Section:
-    """The three design problems certified, floored and simulated (:mod:`.stability`)."""
+    """The three design problems certified, floored and simulated
+    (:mod:`csc_analysis.report.stability`)."""
     from .stability import stability_section
 
     with phase("designs that converge (SCIP, Monte Carlo)", ctx.progress):

@@ -1,7 +1,8 @@
 """Report section: designs that converge (the three stability conditions of the design problem).
 
-At the headline points of :mod:`.certify` (the base scenario and Theorem 4's binding point
-rho = 0.995, r = 4; ``--fast``: the base point only) each design problem of
+At the headline points of :mod:`csc_analysis.report.certify` (the base scenario and
+Theorem 4's binding point rho = 0.995, r = 4; ``--fast``: the base point only) each design
+problem of
 :mod:`csc_analysis.model.stability` is solved and certified
 (:func:`~csc_analysis.experiments.stability_variants.certify_variants`): a table with the
 certified bracket, the verified design's exact mean-square rate and its

@@ -88,19 +88,20 @@ class QuantizationFloor:
 
     Arrays carry the batch shape ``...`` of the gains:
 
-    state_distance (...) : ``E[X'QX] = Tr(Q S)`` [state units^2 of X'QX], the stationary mean
-        of the simulator's state distance; +inf where not mean-square stable.
-    mean_square (...) : ``E[X'X] = Tr S`` [state units^2].
-    second_moment (..., n, n) : S, the solution of ``S = T_K(S) + W`` (+inf where unstable).
-    energy : ``{"delivered", "commanded"}`` -> (...) stationary ``E[U'RU]`` per step [1].
-    cost_rate : ``{"delivered", "commanded"}`` -> (...) ``E[X'QX + U'RU]`` per step, the slope
-        of the accumulated cost [1 per step].
-    rate (...) : r(T_K), the exact mean-square rate of this loop [1 per step].
-    stable (...) : r(T_K) < 1.
-    reason (...) : "" where stable, else why there is no floor (object array of str).
-    noise_covariance (n, n) (per design, (..., n, n), from :func:`design_floors`) : Sigma_e
-        [state units^2]; forcing (..., n, n) : W.
-    delivery (..., N) : ``P(eta = 1, tau = j)``; the loss is ``1 - delivery.sum(-1)``.
+    * ``state_distance`` (...): ``E[X'QX] = Tr(Q S)`` [state units^2 of X'QX], the
+      stationary mean of the simulator's state distance; +inf where not mean-square stable.
+    * ``mean_square`` (...): ``E[X'X] = Tr S`` [state units^2].
+    * ``second_moment`` (..., n, n): S, the solution of ``S = T_K(S) + W`` (+inf where
+      unstable).
+    * ``energy``: ``{"delivered", "commanded"}`` -> (...) stationary ``E[U'RU]`` per step [1].
+    * ``cost_rate``: ``{"delivered", "commanded"}`` -> (...) ``E[X'QX + U'RU]`` per step,
+      the slope of the accumulated cost [1 per step].
+    * ``rate`` (...): r(T_K), the exact mean-square rate of this loop [1 per step].
+    * ``stable`` (...): r(T_K) < 1.
+    * ``reason`` (...): "" where stable, else why there is no floor (object array of str).
+    * ``noise_covariance`` (n, n) (per design, (..., n, n), from :func:`design_floors`):
+      Sigma_e [state units^2]; ``forcing`` (..., n, n): W.
+    * ``delivery`` (..., N): ``P(eta = 1, tau = j)``; the loss is ``1 - delivery.sum(-1)``.
     """
 
     state_distance: np.ndarray
