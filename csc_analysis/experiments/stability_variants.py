@@ -7,7 +7,8 @@ For a scenario, :func:`certify_variants` solves each stability condition of
 mean-square rate and its quantization floor
 (:func:`~csc_analysis.simulate.floor.quantization_floor`). :func:`theorem4_cost` brackets
 what Theorem 4 costs, ``J*(theorem4) / J*(mean_square) - 1``, from the two certified
-brackets (both ends are certified: ``lower_t4 / upper_ms - 1 <= J*_t4 / J*_ms - 1 <= upper_t4 / lower_ms - 1``).
+brackets (both ends are certified:
+``lower_t4 / upper_ms - 1 <= J*_t4 / J*_ms - 1 <= upper_t4 / lower_ms - 1``).
 :func:`simulate_variants` runs the verified designs side by side
 (:func:`~.side_by_side.simulate_side_by_side`).
 """
