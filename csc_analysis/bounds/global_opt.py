@@ -270,6 +270,12 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
     if st != "infeasible" and mdl.isInfinity(-dual):  # stopped before any bound: none
         dual = -np.inf
     lower = dual * scale2 * (1 - LOWER_MARGIN) if np.isfinite(dual) else dual
+    if st == "infeasible" and best is not None:  # a verified design refutes the claim
+        return _result(ERROR, prob, t0, tol, loss, solver=solver, solver_status=st,
+                       nodes=nodes, design=best, checks=checks,
+                       reason="SCIP reported the reduced problem infeasible, but the warm "
+                       "start is a verified feasible design: the solver's claim is not "
+                       "trusted (no lower bound)")
     if st == "infeasible":
         return _result(INFEASIBLE, prob, t0, tol, loss, lower=np.inf, solver=solver,
                        solver_status=st, nodes=nodes, checks=checks,

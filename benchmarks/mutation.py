@@ -1,0 +1,136 @@
+"""Mutation testing of the certificates' invariants with mutmut (issue 23, item 4).
+
+Not part of the test suite (it runs the tests hundreds of times). It copies the package,
+its tests and ``pyproject.toml`` into a scratch directory, appends a ``[tool.mutmut]``
+section (the seven modules below, the tests that target them, CSC_FAST mode, ``-x``), and
+runs ``mutmut run`` on the functions that carry the invariants, one group after another in
+the order of :data:`GROUPS` (so a run stopped early has covered the most important ones).
+mutmut runs, for each mutant, only the selected tests that execute the mutated function.
+Results stay in the scratch directory (``mutmut results --all true`` there, ``mutmut show
+<name>`` for a diff); the summary per group is printed and written to ``summary.json``.
+
+Install: ``pip install -e '.[mutation]'`` (mutmut >= 3). Run (hours on a loaded 2-core
+machine; each group can be run alone)::
+
+    nice -n 10 python benchmarks/mutation.py                    # every group
+    nice -n 10 python benchmarks/mutation.py --groups rate_floor certify_p1
+    python benchmarks/mutation.py --report                      # counts of the last run
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+MODULES = ["csc_analysis/bounds/global_opt.py", "csc_analysis/bounds/global_model.py",
+           "csc_analysis/bounds/loss_reduction.py", "csc_analysis/bounds/gain_branch.py",
+           "csc_analysis/fleet/allocate.py", "csc_analysis/fleet/reduce.py",
+           "csc_analysis/fleet/solve.py"]
+TESTS = ["tests/test_certificate_threshold.py", "tests/test_known_optima.py",
+         "tests/test_fleet_exact.py", "tests/test_fleet_allocate.py",
+         "tests/test_fleet_reduce.py", "tests/test_bounds_gain_branch.py",
+         "tests/test_bounds_global_opt.py"]
+#: (group, mutmut name globs): the functions that decide a certificate, most important first
+GROUPS = [
+    ("rate_floor", ["csc_analysis.bounds.global_model.x_rate_floor__mutmut_*",
+                    "csc_analysis.bounds.global_model.x_fe_floor__mutmut_*"]),
+    ("certify_p1", ["csc_analysis.bounds.global_opt.x_certify_p1__mutmut_*",
+                    "csc_analysis.bounds.global_opt.x__result__mutmut_*"]),
+    ("solve_fleet", ["csc_analysis.fleet.solve.x_solve_fleet__mutmut_*",
+                     "csc_analysis.fleet.solve.x__serve_set__mutmut_*"]),
+    ("allocate", ["csc_analysis.fleet.allocate.x_allocate__mutmut_*",
+                  "csc_analysis.fleet.allocate.x_knapsack__mutmut_*",
+                  "csc_analysis.fleet.allocate.x_dual_value__mutmut_*"]),
+    ("reduce", ["csc_analysis.fleet.reduce.x_chunk_dual__mutmut_*",
+                "csc_analysis.fleet.reduce.x_prev_grid__mutmut_*",
+                "csc_analysis.fleet.reduce.x_exact_total__mutmut_*"]),
+    ("loss_reduction", ["csc_analysis.bounds.loss_reduction.x_transfer_gain__mutmut_*",
+                        "csc_analysis.bounds.loss_reduction.x__cell_bounds__mutmut_*"]),
+    ("verify", ["csc_analysis.bounds.global_opt.x_verify_design__mutmut_*",
+                "csc_analysis.bounds.global_model.x_gain_radius__mutmut_*"]),
+    ("gain_branch", ["csc_analysis.bounds.gain_branch.x_gain_relaxation_bound__mutmut_*"]),
+]
+STATUS = re.compile(r"^\s*(\S+): (.+)$")
+
+
+def _config() -> str:
+    q = lambda xs: "[" + ", ".join(f'"{x}"' for x in xs) + "]"  # noqa: E731
+    return ("\n[tool.mutmut]\n"
+            'source_paths = ["csc_analysis"]\n'
+            f"only_mutate = {q(MODULES)}\n"
+            f"pytest_add_cli_args_test_selection = {q(TESTS)}\n"
+            'pytest_add_cli_args = ["-x", "-q", "-p", "no:cacheprovider"]\n'
+            'also_copy = ["tests", "derivations"]\n')
+
+
+def prepare(work: Path) -> None:
+    """The scratch copy (re-used when it exists: mutmut keeps its results there)."""
+    if (work / "pyproject.toml").exists():
+        return
+    work.mkdir(parents=True, exist_ok=True)
+    for d in ("csc_analysis", "tests", "derivations"):
+        shutil.copytree(ROOT / d, work / d, ignore=shutil.ignore_patterns("__pycache__"))
+    text = (ROOT / "pyproject.toml").read_text()
+    (work / "pyproject.toml").write_text(text + _config())
+
+
+def results(work: Path) -> dict[str, str]:
+    out = subprocess.run([sys.executable, "-m", "mutmut", "results", "--all", "true"],
+                         cwd=work, capture_output=True, text=True, check=False).stdout
+    return {m.group(1): m.group(2).strip() for line in out.splitlines()
+            if (m := STATUS.match(line))}
+
+
+def summary(work: Path) -> dict:
+    res = results(work)
+    out = {}
+    for name, globs in GROUPS:
+        pats = [re.compile("^" + re.escape(g).replace(r"\*", ".*") + "$") for g in globs]
+        mine = {k: v for k, v in res.items() if any(p.match(k) for p in pats)}
+        counts: dict[str, int] = {}
+        for v in mine.values():
+            counts[v] = counts.get(v, 0) + 1
+        out[name] = {"mutants": len(mine), "counts": counts,
+                     "survived": sorted(k for k, v in mine.items() if v == "survived")}
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--work", default="/tmp/csc_mutation", help="scratch directory")
+    ap.add_argument("--groups", nargs="*", help="groups to run (default: all, in order)")
+    ap.add_argument("--report", action="store_true", help="print the last run's counts")
+    args = ap.parse_args(argv)
+    work = Path(args.work)
+    if not args.report:
+        prepare(work)
+        env = {**os.environ, "CSC_FAST": "1"}
+        env.pop("PYTHONPATH", None)  # the mutated copy, not the worktree, must be imported
+        for name, globs in GROUPS:
+            if args.groups and name not in args.groups:
+                continue
+            t0 = time.time()
+            print(f"== {name}: mutmut run {' '.join(globs)}", flush=True)
+            subprocess.run([sys.executable, "-m", "mutmut", "run", *globs], cwd=work,
+                           env=env, check=False, stdout=subprocess.DEVNULL)
+            print(f"   {name}: {time.time() - t0:.0f} s", flush=True)
+    out = summary(work)
+    for name, s in out.items():
+        print(f"{name:15s} {s['mutants']:5d} mutants  {s['counts']}")
+        for k in s["survived"]:
+            print(f"    survived: {k}")
+    (work / "summary.json").write_text(json.dumps(out, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
