@@ -71,7 +71,7 @@ def test_catalogue_is_consistent_with_the_model(scalar_cases):
     the reference split, has the closed-form cost and meets P1c; the independent least loss
     lies within the package's certified bracket of it."""
     for name, (prob, (j_lo, j_hi), opt) in scalar_cases.items():
-        if name in ("active_0999", "barely_feasible"):  # the two link settings
+        if name == "active_0999" or (name == "barely_feasible" and not FAST):  # links
             loss = reachable_loss(prob)
             assert loss.eps_lower <= opt.eps + 1e-13 <= loss.eps_min + 2e-11, name
         sc_w = float(prob.total_bandwidth_hz[0])
@@ -85,7 +85,7 @@ def test_catalogue_is_consistent_with_the_model(scalar_cases):
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize("name", ["active_0999", "barely_feasible"] if FAST else
+@pytest.mark.parametrize("name", ["active_0999"] if FAST else
                          ["active_0999", "active_09", "inactive", "barely_feasible"])
 def test_certify_brackets_the_closed_form_optimum(scalar_cases, name):
     prob, (j_lo, j_hi), opt = scalar_cases[name]
@@ -97,8 +97,8 @@ def test_certify_brackets_the_closed_form_optimum(scalar_cases, name):
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize("name", ["inactive"] if FAST else
-                         ["active_0999", "inactive", "barely_feasible"])
+@pytest.mark.skipif(FAST, reason="fast mode: the stored Table II points cover the bounds")
+@pytest.mark.parametrize("name", ["active_0999", "inactive", "barely_feasible"])
 def test_convex_and_gain_bounds_stay_below_the_closed_form(scalar_cases, name):
     prob, (_j_lo, j_hi), _ = scalar_cases[name]
     lb = p1_lower_bound(prob)
@@ -191,8 +191,8 @@ def test_time_limited_bracket_contains_the_stored_optimum():
 @pytest.mark.timeout(60)
 def test_lower_bounds_stay_below_every_stored_optimum():
     for name, e in _entries().items():
-        if e["status"] != "optimal" or (FAST and not name.startswith("table2")):
-            continue  # (fast mode: one plant, one compiled relaxation)
+        if e["status"] != "optimal" or (FAST and name not in ("table2", "table2_rho0995_r4")):
+            continue  # (fast mode: one plant, one compiled relaxation, P1c binding)
         prob = P1Problem.from_scenario(scenario(e["overrides"]))
         lb = p1_lower_bound(prob)
         assert lb.status == "optimal" and lb.value <= e["upper"], name
