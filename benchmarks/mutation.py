@@ -35,10 +35,13 @@ MODULES = ["csc_analysis/bounds/global_opt.py", "csc_analysis/bounds/global_mode
            "csc_analysis/bounds/loss_reduction.py", "csc_analysis/bounds/gain_branch.py",
            "csc_analysis/fleet/allocate.py", "csc_analysis/fleet/reduce.py",
            "csc_analysis/fleet/solve.py"]
+#: the tests that target the seven modules and finish in about a minute together in fast
+#: mode (tests/test_bounds_global_opt.py, 4 min, and tests/test_bounds_gain_branch.py are
+#: left out: a surviving mutant runs every selected test that reaches its function, and
+#: with them a survivor of certify_p1 costs minutes on a loaded machine)
 TESTS = ["tests/test_certificate_threshold.py", "tests/test_known_optima.py",
          "tests/test_fleet_exact.py", "tests/test_fleet_allocate.py",
-         "tests/test_fleet_reduce.py", "tests/test_bounds_gain_branch.py",
-         "tests/test_bounds_global_opt.py"]
+         "tests/test_fleet_reduce.py"]
 #: (group, mutmut name globs): the functions that decide a certificate, most important first
 GROUPS = [
     ("rate_floor", ["csc_analysis.bounds.global_model.x_rate_floor__mutmut_*",
