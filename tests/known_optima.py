@@ -125,13 +125,15 @@ def least_loss(sc, grid: int = 20001, xatol_rel: float = 1e-13,
         r = scipy.optimize.minimize_scalar(lambda x: float(loss(x)[0]), bounds=(a, b),
                                            method="bounded", options={"xatol": xatol})
     w_best, e_best = (float(r.x), float(r.fun)) if r.fun < e[i] else (float(g[i]), float(e[i]))
-    # the loss is within |slope| * 3 xatol of its least value (Brent's bracket ends at most
-    # 3 xatol from the minimiser); the slope is bounded by finite differences on the cell
-    h = max(1e3 * xatol, 1e-6 * w0)
+    # scipy's bounded Brent stops with the minimiser within 2 (xatol/3 + sqrt(eps_mach)|x|)
+    # of the point it returns, so the loss is within |slope| times that of its least value;
+    # the slope is bounded (a factor 10 of margin) by finite differences over a wider cell
+    delta = 2.0 * (xatol / 3.0 + 1.5e-8 * abs(w_best))
+    h = max(1e3 * delta, 1e-6 * w0)
     near = loss(np.array([w_best - h, w_best + h]))
     fin = near[np.isfinite(near)]
     slope = float(np.max(np.abs(fin - e_best))) / h if fin.size else 1.0
-    return LeastLoss(e_best, 10.0 * max(slope, 1e-30) * 3.0 * xatol + 1e-15 * e_best, w_best)
+    return LeastLoss(e_best, 10.0 * max(slope, 1e-30) * delta + 1e-15 * e_best, w_best)
 
 
 # ------------------------------------------------------------------ shared constants
