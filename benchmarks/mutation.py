@@ -24,6 +24,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -42,24 +43,25 @@ MODULES = ["csc_analysis/bounds/global_opt.py", "csc_analysis/bounds/global_mode
 TESTS = ["tests/test_certificate_threshold.py", "tests/test_known_optima.py",
          "tests/test_fleet_exact.py", "tests/test_fleet_allocate.py",
          "tests/test_fleet_reduce.py"]
-#: (group, mutmut name globs): the functions that decide a certificate, most important first
+#: (group, mutmut name globs): the functions that decide a certificate; small groups first,
+#: so that a run stopped early has touched every module
 GROUPS = [
     ("rate_floor", ["csc_analysis.bounds.global_model.x_rate_floor__mutmut_*",
                     "csc_analysis.bounds.global_model.x_fe_floor__mutmut_*"]),
-    ("certify_p1", ["csc_analysis.bounds.global_opt.x_certify_p1__mutmut_*",
-                    "csc_analysis.bounds.global_opt.x__result__mutmut_*"]),
-    ("solve_fleet", ["csc_analysis.fleet.solve.x_solve_fleet__mutmut_*",
-                     "csc_analysis.fleet.solve.x__serve_set__mutmut_*"]),
-    ("allocate", ["csc_analysis.fleet.allocate.x_allocate__mutmut_*",
-                  "csc_analysis.fleet.allocate.x_knapsack__mutmut_*",
-                  "csc_analysis.fleet.allocate.x_dual_value__mutmut_*"]),
+    ("serve_set", ["csc_analysis.fleet.solve.x__serve_set__mutmut_*"]),
     ("reduce", ["csc_analysis.fleet.reduce.x_chunk_dual__mutmut_*",
                 "csc_analysis.fleet.reduce.x_prev_grid__mutmut_*",
-                "csc_analysis.fleet.reduce.x_exact_total__mutmut_*"]),
-    ("loss_reduction", ["csc_analysis.bounds.loss_reduction.x_transfer_gain__mutmut_*",
-                        "csc_analysis.bounds.loss_reduction.x__cell_bounds__mutmut_*"]),
-    ("verify", ["csc_analysis.bounds.global_opt.x_verify_design__mutmut_*",
-                "csc_analysis.bounds.global_model.x_gain_radius__mutmut_*"]),
+                "csc_analysis.fleet.reduce.x_exact_total__mutmut_*",
+                "csc_analysis.fleet.allocate.x_dual_value__mutmut_*"]),
+    ("transfer_gain", ["csc_analysis.bounds.loss_reduction.x_transfer_gain__mutmut_*"]),
+    ("knapsack", ["csc_analysis.fleet.allocate.x_knapsack__mutmut_*"]),
+    ("allocate", ["csc_analysis.fleet.allocate.x_allocate__mutmut_*"]),
+    ("cell_bounds", ["csc_analysis.bounds.loss_reduction.x__cell_bounds__mutmut_*"]),
+    ("gain_radius", ["csc_analysis.bounds.global_model.x_gain_radius__mutmut_*"]),
+    ("certify_p1", ["csc_analysis.bounds.global_opt.x_certify_p1__mutmut_*",
+                    "csc_analysis.bounds.global_opt.x__result__mutmut_*"]),
+    ("solve_fleet", ["csc_analysis.fleet.solve.x_solve_fleet__mutmut_*"]),
+    ("verify", ["csc_analysis.bounds.global_opt.x_verify_design__mutmut_*"]),
     ("gain_branch", ["csc_analysis.bounds.gain_branch.x_gain_relaxation_bound__mutmut_*"]),
 ]
 STATUS = re.compile(r"^\s*(\S+): (.+)$")
@@ -112,6 +114,9 @@ def main(argv=None) -> int:
     ap.add_argument("--work", default="/tmp/csc_mutation", help="scratch directory")
     ap.add_argument("--groups", nargs="*", help="groups to run (default: all, in order)")
     ap.add_argument("--report", action="store_true", help="print the last run's counts")
+    ap.add_argument("--group-minutes", type=float, default=None,
+                    help="stop each group after this many minutes (its results so far are "
+                         "kept; the rest stay 'not checked')")
     args = ap.parse_args(argv)
     work = Path(args.work)
     if not args.report:
@@ -123,8 +128,16 @@ def main(argv=None) -> int:
                 continue
             t0 = time.time()
             print(f"== {name}: mutmut run {' '.join(globs)}", flush=True)
-            subprocess.run([sys.executable, "-m", "mutmut", "run", *globs], cwd=work,
-                           env=env, check=False, stdout=subprocess.DEVNULL)
+            proc = subprocess.Popen([sys.executable, "-m", "mutmut", "run", *globs], cwd=work,
+                                    env=env, stdout=subprocess.DEVNULL,
+                                    start_new_session=True)  # its forks: one group
+            try:
+                proc.wait(timeout=None if args.group_minutes is None
+                          else 60 * args.group_minutes)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGTERM)  # mutmut and the mutants it forked;
+                proc.wait()                           # it keeps every finished result
+                print(f"   {name}: stopped after {args.group_minutes:g} min", flush=True)
             print(f"   {name}: {time.time() - t0:.0f} s", flush=True)
     out = summary(work)
     for name, s in out.items():

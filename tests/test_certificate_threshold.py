@@ -42,10 +42,12 @@ def plant():
     return opt, at
 
 
-def test_floor_is_the_closed_form(plant):
-    opt, at = plant
-    prob, _, ll = at(0.999)
-    d = reduced_data(prob, ll.eps_ref)
+@pytest.mark.parametrize("a", [0.5, -5.0])  # Tr(A~'A~) = 1.1025 and 0.25 (then alpha < E_0)
+def test_floor_is_the_closed_form(plant, a):
+    _, _, ll = plant[1](0.999)
+    sc = scenario({**LOW_LOSS, "plant.a": [[a]]})
+    opt = scalar_optimum(sc, ll.eps_ref)
+    d = reduced_data(P1Problem.from_scenario(sc), ll.eps_ref)
     assert rate_floor(d) == pytest.approx(opt.floor, rel=1e-12)
 
 

@@ -89,6 +89,9 @@ def test_catalogue_is_consistent_with_the_model(scalar_cases):
                          ["active_0999", "active_09", "inactive", "barely_feasible"])
 def test_certify_brackets_the_closed_form_optimum(scalar_cases, name):
     prob, (j_lo, j_hi), opt = scalar_cases[name]
+    if name == "active_0999":  # in a batch: certify_p1's default instance is the first
+        prob = P1Problem.from_scenarios([scenario(SCALAR).with_overrides({"control.rho": r})
+                                         for r in (0.999, 0.9)])
     res = certify_p1(prob, gap=1e-5, time_limit_s=20, cross_check=False)
     assert res.status == OPTIMAL, res.reason
     assert res.lower <= j_hi and res.upper >= j_lo
