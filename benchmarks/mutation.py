@@ -3,8 +3,8 @@
 Not part of the test suite (it runs the tests hundreds of times). It copies the package,
 its tests and ``pyproject.toml`` into a scratch directory, appends a ``[tool.mutmut]``
 section (the seven modules below, the tests that target them, CSC_FAST mode, ``-x``), and
-runs ``mutmut run`` on the functions that carry the invariants, one group after another in
-the order of :data:`GROUPS` (so a run stopped early has covered the most important ones).
+runs ``mutmut run`` on the functions that carry the invariants (:data:`GROUPS`), with an
+optional time budget (a later run continues with the mutants not yet checked).
 mutmut runs, for each mutant, only the selected tests that execute the mutated function.
 Results stay in the scratch directory (``mutmut results --all true`` there, ``mutmut show
 <name>`` for a diff); the summary per group is printed and written to ``summary.json``.
@@ -114,31 +114,31 @@ def main(argv=None) -> int:
     ap.add_argument("--work", default="/tmp/csc_mutation", help="scratch directory")
     ap.add_argument("--groups", nargs="*", help="groups to run (default: all, in order)")
     ap.add_argument("--report", action="store_true", help="print the last run's counts")
-    ap.add_argument("--group-minutes", type=float, default=None,
-                    help="stop each group after this many minutes (its results so far are "
-                         "kept; the rest stay 'not checked')")
+    ap.add_argument("--minutes", type=float, default=None,
+                    help="stop after this many minutes (the results so far are kept, the "
+                         "rest stay 'not checked'; a second run continues with them)")
     args = ap.parse_args(argv)
     work = Path(args.work)
     if not args.report:
         prepare(work)
         env = {**os.environ, "CSC_FAST": "1"}
         env.pop("PYTHONPATH", None)  # the mutated copy, not the worktree, must be imported
-        for name, globs in GROUPS:
-            if args.groups and name not in args.groups:
-                continue
-            t0 = time.time()
-            print(f"== {name}: mutmut run {' '.join(globs)}", flush=True)
-            proc = subprocess.Popen([sys.executable, "-m", "mutmut", "run", *globs], cwd=work,
-                                    env=env, stdout=subprocess.DEVNULL,
-                                    start_new_session=True)  # its forks: one group
-            try:
-                proc.wait(timeout=None if args.group_minutes is None
-                          else 60 * args.group_minutes)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGTERM)  # mutmut and the mutants it forked;
-                proc.wait()                           # it keeps every finished result
-                print(f"   {name}: stopped after {args.group_minutes:g} min", flush=True)
-            print(f"   {name}: {time.time() - t0:.0f} s", flush=True)
+        globs = [g for name, gs in GROUPS if not args.groups or name in args.groups
+                 for g in gs]
+        # one mutmut invocation: each one re-runs the clean and the coverage ("stats") runs
+        # of the selected tests first (minutes here), so the groups are not run one by one
+        t0 = time.time()
+        print(f"== mutmut run ({len(globs)} patterns)", flush=True)
+        proc = subprocess.Popen([sys.executable, "-m", "mutmut", "run", *globs], cwd=work,
+                                env=env, stdout=subprocess.DEVNULL,
+                                start_new_session=True)  # mutmut and its forks: one group
+        try:
+            proc.wait(timeout=None if args.minutes is None else 60 * args.minutes)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGTERM)  # mutmut keeps every finished result
+            proc.wait()
+            print(f"   stopped after {args.minutes:g} min", flush=True)
+        print(f"   {time.time() - t0:.0f} s", flush=True)
     out = summary(work)
     for name, s in out.items():
         print(f"{name:15s} {s['mutants']:5d} mutants  {s['counts']}")

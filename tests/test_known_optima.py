@@ -201,3 +201,10 @@ def test_lower_bounds_stay_below_every_stored_optimum():
         assert lb.status == "optimal" and lb.value <= e["upper"], name
         gb = gain_relaxation_bound(prob, upper=e["upper"], target_gap=0.05, max_nodes=16)
         assert gb.value <= e["upper"], name
+
+
+def test_certify_refuses_what_is_not_a_problem():
+    from csc_analysis.errors import InvalidArgumentError
+
+    with pytest.raises(InvalidArgumentError, match="problem must be a P1Problem, got str"):
+        certify_p1("table2")
