@@ -142,3 +142,30 @@ def test_a_nonconvex_flag_forces_the_knapsack_path(monkeypatch):
     assert brute <= ks["upper"] * (1 + 1e-12) and ks["upper"] <= brute_less * (1 + 1e-12)
     assert ks["lower"] <= e["optimum"] * (1 + REF_TOL)
     assert a.lower <= e["optimum"] * (1 + REF_TOL) <= a.upper * (1 + 2 * REF_TOL)
+
+
+def test_knapsack_on_a_coarse_grid_against_enumeration():
+    """The knapsack's two runs on curves whose grid points are whole units: the allocation
+    never exceeds the budget, its cost is the enumerated optimum of the upper curves, the
+    lower end is at most the enumerated minimum of the step lower function (V(W) >= lo_k on
+    (w_{k-1}, w_k]), an infinite first point is skipped, and one loop may take it all."""
+    from csc_analysis.fleet.allocate import knapsack
+    from csc_analysis.fleet.curves import Curves
+
+    w = np.tile(np.array([1.0, 2.0, 3.0, 4.0]), (2, 1))
+    hi = np.array([[np.inf, 5.0, 4.0, 1.0], [6.0, 5.5, 5.0, 4.9]])
+    lo = np.where(np.isfinite(hi), hi, 100.0)  # a finite lower end below an infinite upper
+    curves = Curves(w, lo, hi, w[:, 0], 0 * w[:, 0])
+    got = knapsack(curves, 4.0, units=4)
+    assert got is not None
+    alloc, cost, upper, lower = got
+    assert np.sum(alloc) <= 4.0 and upper == pytest.approx(np.sum(cost))
+    assert upper == _enumerate(curves, 4.0) == 10.0      # (3, 1): 4 + 6
+    prev = np.concatenate([np.zeros((2, 1)), w[:, :-1]], axis=1)
+    step = min(lo[0, i] + lo[1, j] for i in range(4) for j in range(4)
+               if prev[0, i] + prev[1, j] <= 4.0)
+    assert lower <= step + 1e-12 and step == 6.5
+    one = Curves(w[:1], hi[1:] * 0 + [4.0, 3.0, 2.0, 1.0], hi[1:] * 0 + [4.0, 3.0, 2.0, 1.0],
+                 w[:1, 0], w[:1, 0] * 0)
+    a1, _, u1, _ = knapsack(one, 4.0, units=4)
+    assert u1 == 1.0 and a1[0] == 4.0                    # the whole budget to one loop
