@@ -58,6 +58,8 @@ def test_just_below_the_floor_is_certified_infeasible_without_the_solver(plant):
     assert res.status == INFEASIBLE and res.solver_status == "not run"
     assert res.lower == np.inf and res.gain is None
     assert res.checks["rate_floor"] == pytest.approx(opt.floor, rel=1e-9)
+    gb = gain_relaxation_bound(at(opt.floor * (1 - 1e-6))[0])  # the same floor decides it
+    assert gb.status == "infeasible" and gb.value == np.inf and "floor" in gb.reason
 
 
 @pytest.mark.timeout(30)

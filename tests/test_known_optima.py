@@ -199,8 +199,12 @@ def test_lower_bounds_stay_below_every_stored_optimum():
         prob = P1Problem.from_scenario(scenario(e["overrides"]))
         lb = p1_lower_bound(prob)
         assert lb.status == "optimal" and lb.value <= e["upper"], name
+        # and not vacuous: the free-input relaxation is documented 22.8 % below at Table II
+        assert lb.value >= 0.7 * e["lower"], name
         gb = gain_relaxation_bound(prob, upper=e["upper"], target_gap=0.05, max_nodes=16)
         assert gb.value <= e["upper"], name
+        # status "target" means (upper - value)/upper <= target_gap, with upper >= J*
+        assert gb.status == "target" and gb.value >= 0.95 * e["upper"] * (1 - 1e-12), name
 
 
 def test_certify_refuses_what_is_not_a_problem():
