@@ -140,3 +140,20 @@ def test_a_verified_warm_start_is_never_discarded_on_the_solvers_infeasible(plan
     assert "not trusted" in res.reason
     bare = certify_p1(prob, cross_check=False)  # nothing refutes the claim: it is reported
     assert bare.status == INFEASIBLE and "solver's claim" in bare.reason
+
+
+@pytest.mark.timeout(30)
+def test_no_feasible_split_is_certified_infeasible_without_the_solver():
+    """W_0 below what P1b needs (the least W_u + W_d with C_u >= lambda_u and the downlink
+    branch met, tests/known_optima.py: p1b_need): no split exists at all."""
+    from known_optima import p1b_need
+
+    sc = scenario(LOW_LOSS)
+    need = p1b_need(sc)
+    prob = P1Problem.from_scenario(sc.with_overrides({"network.total_bandwidth_hz":
+                                                      0.9 * need}))
+    res = certify_p1(prob, cross_check=False)
+    assert res.status == INFEASIBLE and res.solver_status == "not run"
+    assert res.lower == np.inf and res.upper == np.inf and res.gain is None
+    assert res.reason.startswith("no feasible bandwidth split")
+    assert res.tolerances["gap"] == 1e-4 and res.seconds >= 0
