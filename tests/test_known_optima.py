@@ -36,6 +36,8 @@ from csc_analysis.bounds.lower_bound import p1_lower_bound
 from csc_analysis.model.design import P1Problem, evaluate_designs
 
 LOW_LOSS = {**SCALAR, "network.d_max_s": 0.15}  # eps ~ 0.26: threshold 0.514, floor 0.288
+#: theta_d > theta_u: Theorem 3's downlink branch then depends on C_u (the other branch)
+THETA_D = {**SCALAR, "downlink.theta": 0.04}
 
 
 def _entries() -> dict:
@@ -52,7 +54,8 @@ def scalar_cases():
     """(name, problem, J* bracket, optimum) for the closed-form instances."""
     out = {}
     cases = [("active_0999", SCALAR, 0.999), ("active_09", SCALAR, 0.9),
-             ("inactive", SCALAR_STABLE, 0.999), ("barely_feasible", LOW_LOSS, None)]
+             ("inactive", SCALAR_STABLE, 0.999), ("barely_feasible", LOW_LOSS, None),
+             ("theta_d_above_theta_u", THETA_D, 0.999)]
     for name, over, rho in cases:
         sc = scenario(over)
         ll = least_loss(sc)
@@ -75,7 +78,8 @@ def test_catalogue_is_consistent_with_the_model(scalar_cases):
             loss = reachable_loss(prob)
             assert loss.eps_lower <= opt.eps + 1e-13 <= loss.eps_min + 2e-11, name
         sc_w = float(prob.total_bandwidth_hz[0])
-        ll = least_loss(scenario(SCALAR if name != "barely_feasible" else LOW_LOSS))
+        ll = least_loss(scenario({"barely_feasible": LOW_LOSS,
+                                  "theta_d_above_theta_u": THETA_D}.get(name, SCALAR)))
         ev = evaluate_designs(prob, np.array([[[[opt.gain]]]]), np.array([[ll.w_u]]),
                               np.array([[sc_w - ll.w_u]]))
         assert ev.cost[0, 0] == pytest.approx(opt.j_star, rel=1e-12), name
@@ -85,8 +89,9 @@ def test_catalogue_is_consistent_with_the_model(scalar_cases):
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize("name", ["active_0999"] if FAST else
-                         ["active_0999", "active_09", "inactive", "barely_feasible"])
+@pytest.mark.parametrize("name", ["active_0999", "theta_d_above_theta_u"] if FAST else
+                         ["active_0999", "active_09", "inactive", "barely_feasible",
+                          "theta_d_above_theta_u"])
 def test_certify_brackets_the_closed_form_optimum(scalar_cases, name):
     prob, (j_lo, j_hi), opt = scalar_cases[name]
     if name == "active_0999":  # in a batch: certify_p1's default instance is the first
@@ -212,3 +217,11 @@ def test_certify_refuses_what_is_not_a_problem():
 
     with pytest.raises(InvalidArgumentError, match="problem must be a P1Problem, got str"):
         certify_p1("table2")
+
+
+def test_transfer_gain_keeps_the_applied_gain():
+    """L = (1 - eps) K is what the prediction applies (loss reduction, step 2)."""
+    from csc_analysis.bounds.loss_reduction import transfer_gain
+
+    k = transfer_gain([[2.0, -1.0]], 0.5, 0.2)
+    assert np.allclose(k * (1 - 0.2), np.array([[2.0, -1.0]]) * (1 - 0.5), rtol=1e-15)
