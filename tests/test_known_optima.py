@@ -74,9 +74,11 @@ def test_catalogue_is_consistent_with_the_model(scalar_cases):
     the reference split, has the closed-form cost and meets P1c; the independent least loss
     lies within the package's certified bracket of it."""
     for name, (prob, (j_lo, j_hi), opt) in scalar_cases.items():
-        if name == "active_0999" or (name == "barely_feasible" and not FAST):  # links
+        if name in ("active_0999", "theta_d_above_theta_u") or not FAST:  # the links
             loss = reachable_loss(prob)
             assert loss.eps_lower <= opt.eps + 1e-13 <= loss.eps_min + 2e-11, name
+            # the cell holding the verified split bounds it from below (strictly: margin)
+            assert loss.eps_lower < loss.eps_min, name
         sc_w = float(prob.total_bandwidth_hz[0])
         ll = least_loss(scenario({"barely_feasible": LOW_LOSS,
                                   "theta_d_above_theta_u": THETA_D}.get(name, SCALAR)))
