@@ -198,8 +198,8 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
     ----------
     problem : a :class:`~csc_analysis.model.design.P1Problem`.
     gap : relative gap ``(upper - lower) / upper`` to reach, in (0, 1).
-    time_limit_s : limit of SCIP's branch and bound [s of CPU time], > 0 (the bandwidth
-        preprocessing, about 0.3 s, and the verification come on top).
+    time_limit_s : limit of SCIP's branch and bound [s], > 0 (the bandwidth preprocessing,
+        about 0.3 s, and the verification come on top).
     warm_start : a feasible design's gain K (m, n) or an object with a ``gain`` attribute
         (e.g. :class:`~csc_analysis.optimize.p1.DEResult`); it is verified like any other
         candidate and bounds the result from above.
@@ -265,9 +265,6 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
     mdl = sm.model
     mdl.setParam("limits/gap", gap / 2)
     mdl.setParam("limits/time", time_limit_s)
-    # the limit in CPU seconds, not wall: on a shared machine (load 10-20 on 2 cores) a
-    # wall-clock limit stopped every point after a fraction of its solver time
-    mdl.setParam("timing/clocktype", 1)
     mdl.setParam("parallel/maxnthreads", 1)
     tol["feastol"] = float(mdl.getParam("numerics/feastol"))
     if best is not None:
