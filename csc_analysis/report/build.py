@@ -124,7 +124,7 @@ GAIN_BRANCH_FULL = 256
 GAIN_BRANCH_FAST = 4
 
 
-#: the certified main grid (full mode): gap, limit per certificate [s of CPU time; SCIP's,
+#: the certified main grid (CERTIFY_WHOLE_GRID): gap, limit per certificate [s; SCIP's,
 #: after at most 0.3 of Gurobi's work units with "auto"], solver. 2 s, not 5 s: at the hard
 #: points (high loss, r >= 6) the extra 3 s rarely close the gap, and 2,000 points must fit
 #: the report's 10 minutes (benchmarks/README.md)
