@@ -57,7 +57,9 @@ def test_just_below_the_floor_is_certified_infeasible_without_the_solver(plant):
     res = certify_p1(at(opt.floor * (1 - 1e-6))[0], cross_check=False)
     assert res.status == INFEASIBLE and res.solver_status == "not run"
     assert res.lower == np.inf and res.gain is None
-    assert res.checks["rate_floor"] == pytest.approx(opt.floor, rel=1e-9)
+    # the floor at the least loss's certified lower end: never above the floor at the least
+    # loss itself, and within the bracket's effect (the floor moves ~1e-9 per 1e-9 of loss)
+    assert opt.floor * (1 - 1e-7) <= res.checks["rate_floor"] <= opt.floor * (1 + 1e-12)
     gb = gain_relaxation_bound(at(opt.floor * (1 - 1e-6))[0])  # the same floor decides it
     assert gb.status == "infeasible" and gb.value == np.inf and "floor" in gb.reason
 

@@ -28,6 +28,9 @@ from csc_analysis.fleet.scenario import fleet_from_scenarios
 from csc_analysis.scenario import table2
 
 REF_TOL = 1e-9  # the references' own error (relative) is below this
+#: the references size each loop with the derived closed form of Theorem 1 (the public model
+#: functions' default); the fleet's own default is the exact capacity
+DERIVED = SolveOptions(variant="derived")
 
 
 def _ref(name):
@@ -39,7 +42,7 @@ def two_loops():
     e = _ref("two_loops")
     n, seed, per = e["random_fleet"]
     f = random_fleet(n, seed, bandwidth_per_loop_hz=per)
-    return f, solve_fleet(f, baselines=False), e
+    return f, solve_fleet(f, baselines=False, options=DERIVED), e
 
 
 @pytest.mark.timeout(90)
@@ -69,7 +72,8 @@ def test_least_need_per_loop_against_an_independent_bisection(two_loops):
 def test_three_loops_bracket_the_exact_optimum():
     e = _ref("three_loops")
     n, seed, per = e["random_fleet"]
-    res = solve_fleet(random_fleet(n, seed, bandwidth_per_loop_hz=per), baselines=False)
+    res = solve_fleet(random_fleet(n, seed, bandwidth_per_loop_hz=per), baselines=False,
+                      options=DERIVED)
     a = res.allocation
     j = e["optimum"]
     assert a.lower <= j * (1 + REF_TOL) and a.upper >= j * (1 - REF_TOL)
@@ -90,7 +94,7 @@ def test_least_need_where_the_critical_loss_binds():
     e = _ref("unstable_need")
     sc = table2().with_overrides(e["overrides"])
     f = fleet_from_scenarios([sc], e["w0"], names=["unstable"])
-    opt = SolveOptions(points=8, refine=(), loss_points=64)
+    opt = SolveOptions(points=8, refine=(), loss_points=64, variant="derived")
     res = solve_fleet(f, baselines=False, options=opt)
     top = fleet_solve.tables_for(f, opt.loss_points)[0].losses[-1]
     assert top < e["critical_loss"]
@@ -129,7 +133,7 @@ def test_a_nonconvex_flag_forces_the_knapsack_path(monkeypatch):
         return (*facts[:3], np.zeros_like(facts[3], dtype=bool), *facts[4:])
 
     monkeypatch.setattr(fleet_solve, "chunk_facts", nonconvex)
-    opt = SolveOptions(points=12, refine=((8, 1.05),), gap_tol=1e-12)
+    opt = SolveOptions(points=12, refine=((8, 1.05),), gap_tol=1e-12, variant="derived")
     res = solve_fleet(f, baselines=False, options=opt)
     a = res.allocation
     ks = a.extra.get("knapsack")

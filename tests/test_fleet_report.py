@@ -21,7 +21,8 @@ def test_fleet_section_fast(tmp_path):
     (head, anchor), = s.data["headlines"]
     assert anchor == "fleet-table" and "fleet-table" in s.body
     assert "less than the best baseline" in head and "(of 24)" in head
-    p1 = next(f for f in s.findings if f.startswith("The paper's P1 design"))
+    p1 = next(f for f in s.findings if "The paper's P1 design" in f)
+    p1 = p1[p1.index("The paper's P1 design"):]
     assert f"at an equal share {p1.split(' leaves ')[1].split(' of ')[0]} (of 24)" in head
     assert any("--variant derived" in f and "% more than this allocation" in f
                for f in s.findings)
