@@ -238,6 +238,15 @@ def quantization_floor(scenario, gain, loss, *, mu_u=None, mu_d=None,
     -------
     :class:`QuantizationFloor` with the batch shape of ``gain`` and ``loss``.
     """
+    k, eps, p, sigma = _loop_inputs(scenario, gain, loss, mu_u, mu_d, compensate_delay)
+    pl, w = scenario.plant, scenario.weights
+    return _floor(pl.a_tilde, pl.b_tilde, w.q, w.r, k, eps, p, sigma)
+
+
+def _loop_inputs(scenario, gain, loss, mu_u, mu_d, compensate_delay):
+    """The checked gains, losses and delivery probabilities broadcast to one batch shape,
+    and the quantization noise covariance (shared by :func:`quantization_floor` and
+    :func:`noise_model_curves`)."""
     k, eps, batch = _check_inputs(scenario, gain, loss)
     sens, ctrl = scenario.sensing, scenario.control
     p = delivery_probabilities(scenario.network.d_max_s, scenario.plant.sample_time_s,
@@ -248,9 +257,8 @@ def quantization_floor(scenario, gain, loss, *, mu_u=None, mu_d=None,
         raise DimensionError(f"mu_u, mu_d: shape {p.shape[:-1]} does not broadcast with the "
                              f"batch shape {batch} of gain and loss") from exc
     sigma = quantization_noise_covariance(sens.box_lower, sens.box_upper, sens.bits)
-    pl, w = scenario.plant, scenario.weights
-    return _floor(pl.a_tilde, pl.b_tilde, w.q, w.r, np.broadcast_to(k, (*batch, *k.shape[-2:])),
-                  np.broadcast_to(eps, batch), np.broadcast_to(p, (*batch, p.shape[-1])), sigma)
+    return (np.broadcast_to(k, (*batch, *k.shape[-2:])), np.broadcast_to(eps, batch),
+            np.broadcast_to(p, (*batch, p.shape[-1])), sigma)
 
 
 def _floor(a_t, b_t, q, r, k, eps, p, sigma) -> QuantizationFloor:
@@ -363,21 +371,10 @@ def noise_model_curves(scenario, gain, loss, steps: int, *, mu_u=None, mu_d=None
     (``S_{t+1} = T_K(S_t) + W``, assumptions 1-3 of the module): how fast a design reaches
     its floor. Arguments as in :func:`quantization_floor`; ``steps`` >= 1.
     """
-    k, eps, batch = _check_inputs(scenario, gain, loss)
+    k, eps, p, sigma = _loop_inputs(scenario, gain, loss, mu_u, mu_d, compensate_delay)
     a_t, b_t = scenario.plant.a_tilde, scenario.plant.b_tilde
     steps = check_positive_int("steps", steps)
-    sens, ctrl = scenario.sensing, scenario.control
-    p = delivery_probabilities(scenario.network.d_max_s, scenario.plant.sample_time_s,
-                               ctrl.horizon, mu_u, mu_d, eps, compensate_delay)
-    try:
-        batch = np.broadcast_shapes(batch, p.shape[:-1])
-    except ValueError as exc:
-        raise DimensionError(f"mu_u, mu_d: shape {p.shape[:-1]} does not broadcast with the "
-                             f"batch shape {batch} of gain and loss") from exc
-    k = np.broadcast_to(k, (*batch, *k.shape[-2:]))
-    eps = np.broadcast_to(eps, batch)
-    p = np.broadcast_to(p, (*batch, p.shape[-1]))
-    sigma = quantization_noise_covariance(sens.box_lower, sens.box_upper, sens.bits)
+    ctrl, batch = scenario.control, eps.shape
     g, p_used = _modes(a_t, b_t, k, eps, p)
     t_op, w = _operator_and_forcing(a_t, b_t, g, p_used, sigma)
     n = a_t.shape[0]
