@@ -117,7 +117,8 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
         (["evaluate", "--scenario", str(tmp_path / "nope.toml")], "cannot read"),
         (["evaluate", "--w-u", "-1"], "--w-u must lie in (0, 1e+12] Hz, got -1.0"),
         (["evaluate", "--w-u", "0"], "--w-u"),
-        (["evaluate", "--w-d", "10"], "theta*W/ln2 > 1"),
+        # the closed form asked for below its domain (auto answers there with the exact one)
+        (["evaluate", "--w-d", "10", "--variant", "derived"], "theta*W/ln2 > 1"),
         (["evaluate", "--w-u", "nan"], "--w-u"),
         (["evaluate", "--variant", "approx"], "variant"),
         (["evaluate", "--d-max", "0"], "d_max_s"),

@@ -15,7 +15,8 @@ from ..errors import DimensionError, InvalidArgumentError
 from ..jsonutil import to_jsonable
 from ..model.design import CONSTRAINT_LABELS
 from ..scenario import Scenario, load, parse_override, preset
-from ..variants import VARIANTS, check_variant
+from ..validation import check_choice
+from ..variants import REQUESTS
 
 
 def add_scenario_arguments(parser: argparse.ArgumentParser, *, json_flag: bool = True) -> None:
@@ -115,14 +116,50 @@ def check_output_dir(flag: str, path) -> Path:
 
 
 def add_variant_argument(parser: argparse.ArgumentParser) -> None:
-    """``--variant printed|derived|exact`` (default ``derived``; checked by
-    :func:`csc_analysis.variants.check_variant` so that a bad value exits 2 with its name)."""
-    parser.add_argument("--variant", default="derived", help=f"one of {', '.join(VARIANTS)} "
-                        "(default: derived)")
+    """``--variant auto|printed|derived|exact`` (default ``auto``: Theorem 1's derived
+    closed form where it is within 1e-3 of the exact capacity, the exact capacity elsewhere;
+    checked so that a bad value exits 2 with its name)."""
+    parser.add_argument("--variant", default="auto", help=f"one of {', '.join(REQUESTS)} "
+                        "(default: auto, the derived closed forms where Theorem 1's is "
+                        "within 1e-3 of the exact capacity, else the exact capacity)")
 
 
 def variant_from_args(args: argparse.Namespace) -> str:
-    return check_variant(args.variant)
+    """The requested variant (``auto`` or one of the three), checked before any work."""
+    return check_choice("--variant", args.variant, REQUESTS)
+
+
+def resolve_variant(args: argparse.Namespace, sc: Scenario, w_u=None, w_d=None):
+    """``--variant`` resolved for scenario ``sc``
+    (:func:`csc_analysis.model.links.scenario_variant`, at ``w_u``/``w_d`` or the even
+    split): the :class:`~csc_analysis.model.links.VariantChoice`; its warning, if any, goes
+    to stderr (never stdout, which ``--json`` keeps for the JSON)."""
+    from ..model.links import scenario_variant
+
+    choice = scenario_variant(sc, variant_from_args(args), w_u, w_d)
+    if choice.warning:
+        print(f"csc: warning: {choice.warning}", file=sys.stderr)
+    return choice
+
+
+def variant_fields(choice, scenario: Scenario | None = None, w_u=None, w_d=None) -> dict:
+    """The JSON keys every command that resolves ``--variant`` reports: ``variant`` (what
+    the numbers use), ``variant_requested``, ``closed_form_error`` (the closed form's largest
+    relative error against the exact capacity where it was checked) and, given a design's
+    bandwidths, ``closed_form_error_at_design``."""
+    out = {"variant": choice.variant, "variant_requested": choice.requested,
+           "closed_form_error": choice.closed_form_error}
+    if scenario is not None and w_u is not None and w_d is not None:
+        from ..model.links import design_capacity_error
+
+        err = float(design_capacity_error(scenario, [w_u], [w_d], choice.variant)[0])
+        out["closed_form_error_at_design"] = err
+        if choice.variant != "exact" and err > choice.tolerance:
+            print(f"csc: warning: Theorem 1's {choice.variant} closed form is off by "
+                  f"{err:.2g} (relative) against the exact capacity at the design's "
+                  f"bandwidths (tolerance {choice.tolerance:g}); --variant exact uses the "
+                  f"exact capacity", file=sys.stderr)
+    return out
 
 
 def parse_gain(text: str) -> list[float]:

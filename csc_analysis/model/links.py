@@ -185,3 +185,163 @@ def ergodic_capacity(bandwidth_hz, link: LinkParams) -> np.ndarray:
     link = link.checked()
     x = 1.0 / (np.asarray(link.snr_linear) * np.asarray(link.beta))
     return w * np.exp(log_rayleigh_attenuation(1.0, x)) / (x * LN2)
+
+
+# -- where the closed form is accurate: the variant "auto" (issue 21, item 1) ----------------
+
+#: relative error of Theorem 1's derived closed form against the exact capacity above which
+#: ``variant="auto"`` uses the exact capacity and a closed form asked for is warned about
+CLOSED_FORM_TOLERANCE = 1e-3
+
+
+def closed_form_error(bandwidth_hz, link: LinkParams, variant: str = "derived") -> np.ndarray:
+    """Relative error ``|C_variant / C_exact - 1|`` of a closed form of Theorem 1 [1].
+
+    The closed forms replace ``E_a(x)`` by ``E_a(0)`` (``x = 1/(SNR beta)``), so their error
+    grows as the SNR falls (``-1/(theta SNR beta)`` is the first-order term; errata row
+    ``ECSingleQueue``): at Table II's 30 dB about 6e-5, at -9 dB about 1 (the derived form
+    gives 68 bit/s where the exact capacity is 465 at 3 MHz). ``inf`` where the closed form
+    is not defined (``theta W / ln 2 <= 1``). ``variant`` ``"exact"`` gives 0.
+
+    Examples
+    --------
+    The uplink of the issue's far loop, -9 dB at 3 MHz, against mpmath:
+
+    >>> import math, mpmath
+    >>> from csc_analysis.model.links import LinkParams, closed_form_error
+    >>> snr = 10 ** (-0.9)
+    >>> err = float(closed_form_error(3e6, LinkParams(theta=0.02, snr_linear=snr)))
+    >>> a, x = 0.02 * 3e6 / math.log(2), 1 / snr
+    >>> exact = -mpmath.log(x * mpmath.exp(x) * mpmath.expint(a, x)) / 0.02
+    >>> derived = (math.log(snr * (a - 1)) - x) / 0.02
+    >>> math.isclose(err, abs(derived / float(exact) - 1), rel_tol=1e-9)
+    True
+    >>> round(float(exact)), round(derived)
+    (465, 68)
+    """
+    check_variant(variant)
+    w = check_positive("bandwidth_hz", bandwidth_hz, "Hz")
+    link = link.checked()
+    exact = _capacity_exact(w, link)
+    if variant == "exact":
+        return np.zeros_like(exact)
+    a = bandwidth_exponent(w, link.theta)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        closed = _capacity_closed_form(np.where(a > 1.0, w, 1e9), link, variant)
+        err = np.abs(closed / exact - 1.0)
+    return np.where(np.broadcast_to(a, err.shape) > 1.0, err, np.inf)
+
+
+@dataclass(frozen=True)
+class VariantChoice:
+    """The variant a request resolves to, and why (:func:`choose_variant`).
+
+    Attributes
+    ----------
+    requested : what was asked for: ``"auto"``, ``"printed"``, ``"derived"`` or ``"exact"``.
+    variant : what the model uses (never ``"auto"``).
+    closed_form_error : the largest relative error of the closed form (the requested one, or
+        the derived one for ``auto`` and ``exact``) against the exact capacity at the checked
+        bandwidths [1].
+    tolerance : :data:`CLOSED_FORM_TOLERANCE` unless given.
+    where : which bandwidths were checked (for the messages).
+    """
+
+    requested: str
+    variant: str
+    closed_form_error: float
+    tolerance: float
+    where: str
+
+    @property
+    def warning(self) -> str | None:
+        """One line for the user where the closed form is off by more than the tolerance
+        (``None`` where it is not, or where the exact capacity is used as asked)."""
+        if not self.closed_form_error > self.tolerance or self.requested == "exact":
+            return None
+        if self.requested != "auto" and np.isinf(self.closed_form_error):
+            return None  # outside the closed form's domain: the model refuses it (DomainError)
+        form = "derived" if self.requested == "auto" else self.requested
+        if np.isinf(self.closed_form_error):
+            head = (f"Theorem 1's {form} closed form is not defined at {self.where} "
+                    f"(theta W / ln 2 <= 1)")
+        else:
+            head = (f"Theorem 1's {form} closed form is off by {self.closed_form_error:.2g} "
+                    f"(relative) against the exact capacity at {self.where} (tolerance "
+                    f"{self.tolerance:g})")
+        if self.requested == "auto":
+            return head + ": the exact capacity is used (--variant chooses)"
+        return head + (f": the results rest on the {form} closed form as asked; --variant "
+                       f"exact or auto uses the exact capacity")
+
+
+def choose_variant(requested: str, checks, tolerance: float = CLOSED_FORM_TOLERANCE,
+                   where: str = "the checked bandwidths") -> VariantChoice:
+    """Resolve ``requested`` (a variant or ``"auto"``) against the closed form's accuracy.
+
+    ``auto`` gives ``"derived"`` where Theorem 1's derived closed form is within
+    ``tolerance`` of the exact capacity at every ``(bandwidth_hz, link)`` of ``checks``, and
+    ``"exact"`` elsewhere; a named variant is kept (its error is reported, and warned about
+    by :attr:`VariantChoice.warning` above the tolerance). Within the tolerance the derived
+    form is kept so that the paper's scenario reproduces the paper's closed-form numbers.
+    """
+    from ..validation import check_choice
+    from ..variants import REQUESTS
+
+    check_choice("variant", requested, REQUESTS)
+    tolerance = float(check_positive("tolerance", tolerance))
+    form = "derived" if requested in ("auto", "exact") else requested
+    err = 0.0
+    for w, link in checks:
+        e = np.asarray(closed_form_error(w, link, form), float)
+        err = max(err, float(np.max(e)) if e.size else 0.0)
+    if requested == "auto":
+        variant = "exact" if err > tolerance else "derived"
+    else:
+        variant = requested
+    return VariantChoice(requested, variant, err, tolerance, where)
+
+
+def scenario_variant(scenarios, requested: str = "auto", w_u=None, w_d=None,
+                     tolerance: float = CLOSED_FORM_TOLERANCE) -> VariantChoice:
+    """:func:`choose_variant` for scenarios (objects with ``uplink.params``,
+    ``downlink.params`` and ``network.total_bandwidth_hz``, e.g.
+    :class:`csc_analysis.scenario.Scenario`; one or a sequence).
+
+    The closed form is checked at the given bandwidths ``w_u``, ``w_d`` [Hz] (scalars or one
+    per scenario) or, without them, at the even split ``W_0 / 2`` of each scenario (the
+    error falls slowly with W: a factor of about 2 over three decades of bandwidth, so the
+    split a design ends at changes it little; commands report the error at the design's own
+    bandwidths as well).
+    """
+    scs = [scenarios] if hasattr(scenarios, "uplink") else list(scenarios)
+    if not scs:
+        raise ValueError("scenario_variant needs at least one scenario")
+    stack = lambda f: np.array([f(s) for s in scs], float)  # noqa: E731
+    half = stack(lambda s: s.network.total_bandwidth_hz) / 2.0
+    where = "the even split W_0/2" if w_u is None and w_d is None else "the given bandwidths"
+    w_u = half if w_u is None else np.broadcast_to(np.asarray(w_u, float), half.shape)
+    w_d = half if w_d is None else np.broadcast_to(np.asarray(w_d, float), half.shape)
+    checks = []
+    for side, w in (("uplink", w_u), ("downlink", w_d)):
+        links = [getattr(s, side).params for s in scs]
+        checks.append((w, LinkParams(theta=np.array([lk.theta for lk in links], float),
+                                     snr_linear=np.array([lk.snr_linear for lk in links], float),
+                                     beta=np.array([lk.beta for lk in links], float))))
+    return choose_variant(requested, checks, tolerance, where)
+
+
+def design_capacity_error(scenarios, w_u, w_d, variant: str = "derived") -> np.ndarray:
+    """Per scenario, the larger of the two links' :func:`closed_form_error` at a design's
+    bandwidths ``w_u``, ``w_d`` [Hz] (one per scenario) [1]: what the closed form
+    ``variant`` would be off by at the design (reported beside every design of a sweep)."""
+    scs = [scenarios] if hasattr(scenarios, "uplink") else list(scenarios)
+    out = np.zeros(len(scs))
+    for side, w in (("uplink", w_u), ("downlink", w_d)):
+        links = [getattr(s, side).params for s in scs]
+        lk = LinkParams(theta=np.array([x.theta for x in links], float),
+                        snr_linear=np.array([x.snr_linear for x in links], float),
+                        beta=np.array([x.beta for x in links], float))
+        out = np.fmax(out, closed_form_error(np.asarray(w, float), lk,
+                                             "derived" if variant == "exact" else variant))
+    return out

@@ -24,6 +24,7 @@ import xarray as xr
 
 from ..model.control import lqr_gain
 from ..model.design import ALL_CONSTRAINTS, P1Problem, evaluate_designs
+from ..model.links import design_capacity_error
 from ..model.stability import uses_theorem4
 from .grid import Grid
 
@@ -44,6 +45,9 @@ VARIABLES: dict[str, tuple[str, str, str]] = {
                 "residual: the violated one where infeasible, the nearest to active where "
                 "feasible"),
     "gain": ("1", "exact", "the design's gain K (row-major)"),
+    "capacity_error": ("1", "exact", "relative error of Theorem 1's closed form (derived, or "
+                       "the printed one the sweep uses) against the exact capacity at the "
+                       "design's bandwidths, the larger of the two links"),
     "ms_rate": ("1", "exact", "exact mean-square rate (spectral radius of T_K) of the "
                 "design's gain at its loss"),
     "conservatism": ("1", "exact", "Theorem 4's bound divided by the exact mean-square "
@@ -358,7 +362,7 @@ def _compute_chunk(task: ChunkTask) -> xr.Dataset:
     t0 = time.perf_counter()
     grid, pts = task.grid, np.asarray(task.points, dtype=np.int64)
     scenarios = [grid.scenario(int(i)) for i in pts]
-    problem = P1Problem.from_scenarios(scenarios)
+    problem = P1Problem.from_scenarios(scenarios, grid.variant_choice.variant)
     if grid.options.design == "de":
         design = _de(problem, grid, grid.point_seeds(pts, 0), scenarios[0].de)
     else:
@@ -381,6 +385,8 @@ def _compute_chunk(task: ChunkTask) -> xr.Dataset:
         "binding": np.argmax(np.nan_to_num(scaled, nan=np.inf), axis=0).astype(np.int8),
         "de_generations": design.generations, "de_evaluations": design.evaluations,
     }
+    data["capacity_error"] = design_capacity_error(scenarios, design.w_u, design.w_d,
+                                                   problem.variant)
     data["ms_rate"] = _ms_rate(problem, design.gain, loss)
     with np.errstate(divide="ignore", invalid="ignore"):
         data["conservatism"] = data["rate_bound"] / data["ms_rate"]

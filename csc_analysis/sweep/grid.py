@@ -21,6 +21,9 @@ TOML layout::
     certify_gap = 1e-3           # relative gap at which a point's branch and bound stops
     certify_time_limit_s = 5.0   # branch-and-bound time limit per certificate [s]
     certify_solver = "scip"      # "scip", "gurobi", "both" (cross-checked) or "auto"
+    variant = "auto"             # Theorem 1's capacity: "auto" (derived closed form where it
+                                 # is within 1e-3 of the exact one at every point, else
+                                 # exact), "printed", "derived" or "exact"
     gain_branch_nodes = 0        # > 0: tighten the lower bound by the McCormick relaxation
                                  # branched on K (bounds.gain_branch), at most this many boxes
     gain_branch_gap = 0.1        # ... stopping once (J - bound)/J <= this
@@ -47,12 +50,14 @@ import hashlib
 import json
 import tomllib
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
 from ..errors import InvalidArgumentError, ScenarioError
+from ..model.links import VariantChoice
 from ..optimize.p1 import OPTIMIZERS
 from ..scenario import Scenario, known_fields, load, preset, read_toml
 from ..validation import (
@@ -62,6 +67,7 @@ from ..validation import (
     check_positive,
     check_positive_int,
 )
+from ..variants import REQUESTS
 
 Design = Literal["de", "lq_split"]
 _CERTIFY_FIELDS = ("certify", "certify_gap", "certify_time_limit_s", "certify_solver")
@@ -83,6 +89,9 @@ _MAX_CORNER_AXES = 8
 #: and DE settings are shared by every instance of a :class:`~csc_analysis.model.design.P1Problem`)
 _SHARED_PREFIXES = ("plant.", "weights.", "de.")
 _SHARED_FIELDS = ("control.horizon",)
+#: the fields Theorem 1's capacity depends on (Grid.variant_choice checks their values)
+_LINK_PREFIXES = ("uplink.", "downlink.")
+_LINK_FIELDS = ("network.total_bandwidth_hz",)
 
 #: units of the scenario fields, for the coordinates' attributes
 FIELD_UNITS = {
@@ -129,6 +138,7 @@ class SweepOptions:
     certify_gap: float = 1e-3
     certify_time_limit_s: float = 5.0
     certify_solver: str = "scip"
+    variant: str = "auto"
     gain_branch_nodes: int = 0
     gain_branch_gap: float = 0.1
 
@@ -157,6 +167,7 @@ class SweepOptions:
         object.__setattr__(self, "certify_time_limit_s", float(check_positive(
             "sweep.certify_time_limit_s", self.certify_time_limit_s, "s")))
         check_choice("sweep.certify_solver", self.certify_solver, CERTIFY_SOLVERS)
+        check_choice("sweep.variant", self.variant, REQUESTS)
         object.__setattr__(self, "gain_branch_nodes", check_nonnegative_int(
             "sweep.gain_branch_nodes", self.gain_branch_nodes))
         if isinstance(self.gain_branch_gap, bool | np.bool_) or not isinstance(
@@ -175,8 +186,11 @@ class SweepOptions:
         """The options that decide the results (a store's identity): every field, except
         the certification's settings while ``certify`` is off and the gain branch's while
         ``gain_branch_nodes`` is 0 (so grids written before those options existed keep
-        their fingerprint)."""
+        their fingerprint). ``variant`` is not among them: the grid's identity holds the
+        variant it resolves to (:attr:`Grid.variant_choice`), so that ``auto`` and the
+        variant it picks are the same grid."""
         out = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        out.pop("variant")
         if not self.certify:
             for k in _CERTIFY_FIELDS:
                 out.pop(k)
@@ -277,11 +291,41 @@ class Grid:
                 out.append(np.sort(np.concatenate(cur)))
         return out
 
+    @cached_property
+    def variant_choice(self) -> VariantChoice:
+        """``sweep.variant`` resolved once for the whole grid
+        (:func:`~csc_analysis.model.links.scenario_variant` at the even split of every
+        distinct link set-up of the grid): under ``auto`` the derived closed form if it is
+        within the tolerance at every point, else the exact capacity at every point (one
+        variant per grid, so that neighbouring cells of a map rest on the same model)."""
+        from ..model.links import scenario_variant
+
+        link_axes = [k for k, a in enumerate(self.axes) if a.name.startswith(_LINK_PREFIXES)
+                     or a.name in _LINK_FIELDS]
+        if link_axes:  # every combination of the link axes' values, the others at index 0
+            sub = np.unravel_index(np.arange(int(np.prod([self.shape[k] for k in link_axes]))),
+                                   tuple(self.shape[k] for k in link_axes))
+            idx = [np.zeros_like(sub[0]) for _ in self.axes]
+            for j, k in enumerate(link_axes):
+                idx[k] = sub[j]
+            points = np.ravel_multi_index(tuple(idx), self.shape)
+            scenarios = [self.scenario(int(i)) for i in points]
+        else:
+            scenarios = [self.base]
+        return scenario_variant(scenarios, self.options.variant)
+
     def to_dict(self) -> dict[str, Any]:
-        """Plain description (axes and options), the identity a store is checked against."""
-        return {"axes": [{"name": a.name, "values": list(a.values), "scale": a.scale}
-                         for a in self.axes],
-                "options": self.options.identity()}
+        """Plain description (axes and options), the identity a store is checked against
+        (with the capacity variant the grid resolves to, except where that is the derived
+        closed form within its tolerance: what ``auto`` gives there, and what every store
+        written before the option used)."""
+        out = {"axes": [{"name": a.name, "values": list(a.values), "scale": a.scale}
+                        for a in self.axes],
+               "options": self.options.identity()}
+        c = self.variant_choice
+        if not (c.variant == "derived" and c.closed_form_error <= c.tolerance):
+            out["options"]["variant"] = c.variant  # rebuilt as asked, whatever auto says
+        return out
 
     def fingerprint(self) -> str:
         return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()

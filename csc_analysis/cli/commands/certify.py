@@ -16,6 +16,8 @@ from ..common import (
     operating_point_scenario,
     print_json,
     print_table,
+    resolve_variant,
+    variant_fields,
     variant_from_args,
 )
 
@@ -83,13 +85,16 @@ def check_certify_arguments(args, prefix: str = "") -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    variant = variant_from_args(args)
+    variant_from_args(args)
     check_certify_arguments(args)
     check_seed("--seed", args.seed)
     sc = operating_point_scenario(args)
+    choice = resolve_variant(args, sc)
+    variant = choice.variant
     prob = P1Problem.from_scenario(sc, variant=variant)
     de = solve_p1(prob, settings=sc.de, seed=args.seed)
     out = certificate(prob, de, args.cert_gap, args.cert_time_limit, args.solver)
+    out |= variant_fields(choice, sc, out["w_u"], out["w_d"])
     if args.json:
         print_json(out)
         return 0

@@ -16,6 +16,8 @@ from ..common import (
     print_json,
     print_residuals,
     print_table,
+    resolve_variant,
+    variant_fields,
     variant_from_args,
 )
 from ._design_bounds import compute_bounds, tightest
@@ -54,7 +56,7 @@ def design(args: argparse.Namespace) -> dict:
     from ...bounds.mean_square import mean_square_rate
     from ...errors import InvalidArgumentError
 
-    variant = variant_from_args(args)
+    variant_from_args(args)
     if args.certify:
         check_certify_arguments(args, "certify-")
     check_seed("--seed", args.seed)
@@ -62,11 +64,14 @@ def design(args: argparse.Namespace) -> dict:
         raise InvalidArgumentError(f"--gain-branch must be an integer >= 0 (0: off), got "
                                    f"{args.gain_branch}")
     sc = operating_point_scenario(args)
+    choice = resolve_variant(args, sc)
+    variant = choice.variant
     prob = P1Problem.from_scenario(sc, variant=variant)
     res = solve_p1(prob, optimizer=args.optimizer, settings=sc.de, seed=args.seed,
                    engine=args.engine)
     out = {
-        "optimizer": res.optimizer, "engine": res.engine, "variant": variant, "seed": res.seed,
+        "optimizer": res.optimizer, "engine": res.engine,
+        **variant_fields(choice, sc, res.w_u, res.w_d), "seed": res.seed,
         "rho": sc.control.rho, "d_max": sc.network.d_max_s, "bits": sc.sensing.bits,
         "stability": prob.stability, "feasible": res.feasible, "violated": res.violated,
         "kind": res.kind,

@@ -21,6 +21,8 @@ from ..common import (
     print_json,
     print_residuals,
     print_table,
+    resolve_variant,
+    variant_fields,
     variant_from_args,
 )
 
@@ -42,13 +44,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def evaluate(args: argparse.Namespace) -> dict:
-    v = variant_from_args(args)
+    variant_from_args(args)
     sc = operating_point_scenario(args)
     w0 = sc.network.total_bandwidth_hz
     w_u = args.w_u if args.w_u is not None else 2 * w0 / 3
     w_d = args.w_d if args.w_d is not None else w0 / 3
     for flag, w in (("--w-u", w_u), ("--w-d", w_d)):  # the scenario's range of W_0
         check_number(flag, w, 0, MAX_BANDWIDTH_HZ, unit="Hz")
+    choice = resolve_variant(args, sc, w_u, w_d)  # checked at the bandwidths evaluated
+    v = choice.variant
     up, down = sc.uplink.params, sc.downlink.params
     c_u = float(links.effective_capacity(w_u, up, v))
     c_d = float(links.effective_capacity(w_d, down, v))
@@ -57,8 +61,8 @@ def evaluate(args: argparse.Namespace) -> dict:
     n = sc.n_states
     lam_u = float(sensing.uplink_arrival_rate(sc.sensing.bits, sc.plant.sample_time_s, n,
                                               sc.sensing.bits_per))
-    out = {
-        "variant": v, "w_u": w_u, "w_d": w_d, "d_max": d_max, "bits": sc.sensing.bits,
+    out = variant_fields(choice) | {
+        "w_u": w_u, "w_d": w_d, "d_max": d_max, "bits": sc.sensing.bits,
         "capacity_u": c_u, "capacity_d": c_d,
         "ergodic_capacity_u": float(links.ergodic_capacity(w_u, up)),
         "ergodic_capacity_d": float(links.ergodic_capacity(w_d, down)),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 import numpy as np
 
@@ -52,6 +53,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_dask_arguments(p, "the sweep")
     p.add_argument("--chunk-size", type=int, default=None, help="points per batched DE call")
     p.add_argument("--design", default=None, help="'de' (default) or 'lq_split'")
+    p.add_argument("--variant", default=None, help="Theorem 1's capacity: auto (default: "
+                   "the derived closed form if it is within 1e-3 of the exact capacity at "
+                   "every point, else exact), printed, derived or exact (sweep.variant)")
     p.add_argument("--no-bounds", action="store_true", help="skip the LMI rates and the "
                    "lower bound")
     p.add_argument("--certify", action="store_true", help="add the certified bracket on J* "
@@ -106,6 +110,8 @@ def build_grid(args: argparse.Namespace):
         opts["chunk_size"] = args.chunk_size
     if args.design is not None:
         opts["design"] = args.design
+    if args.variant is not None:
+        opts["variant"] = args.variant
     if args.no_bounds:
         opts["bounds"] = False
     if args.mc_trials is not None:
@@ -131,7 +137,7 @@ def build_grid(args: argparse.Namespace):
     return make_grid(axes, base, opts)
 
 
-def summary(run) -> dict:
+def summary(run, grid=None) -> dict:
     ds = run.dataset
     done = ds["done"].values
     feas = ds["feasible"].values[done] if "feasible" in ds else np.array([])
@@ -146,7 +152,22 @@ def summary(run) -> dict:
         "chunks_computed": run.computed_chunks, "chunks_resumed": run.skipped_chunks,
         "seconds": run.seconds, "dims": {d: int(ds.sizes[d]) for d in ds["done"].dims},
         "feasible_share": float(np.mean(feas)) if feas.size else None,
-    } | extra
+    } | _variant_summary(grid, ds) | extra
+
+
+def _variant_summary(grid, ds) -> dict:
+    """The capacity variant the sweep used and the closed form's error: where the grid
+    was checked (the even split) and the largest at the designs of the points done."""
+    choice = grid.variant_choice if grid is not None else None
+    out = {}
+    if choice is not None:
+        out = {"variant": choice.variant, "variant_requested": choice.requested,
+               "closed_form_error": choice.closed_form_error}
+    if "capacity_error" in ds:
+        err = ds["capacity_error"].values[ds["done"].values]
+        err = err[np.isfinite(err)]
+        out["closed_form_error_at_designs_max"] = float(err.max()) if err.size else None
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -154,11 +175,13 @@ def run(args: argparse.Namespace) -> int:
     from ...sweep.runner import check_executor_choice
 
     grid = build_grid(args)
+    if grid.variant_choice.warning:  # resolved (and checked) before any work
+        print(f"csc: warning: {grid.variant_choice.warning}", file=sys.stderr)
     check_executor_choice(args.workers, args.scheduler)
     check_output_dir("--out", args.out)  # last: it creates the folder
     result = run_sweep(grid, args.out, workers=args.workers, scheduler=args.scheduler,
                        progress=args.progress)
-    out = summary(result)
+    out = summary(result, grid)
     if args.json:
         print_json(out)
     else:
