@@ -197,3 +197,91 @@ def lyapunov_certificate(a_tilde, b_tilde, gain, loss: float, cap: float) -> Lya
                                    f"cap P - T*(P) is not positive definite with margin "
                                    f"{margin:.3g}")
     return LyapunovCertificate(True, cap, p, min_p, min_r)
+
+
+def rate_exceeds_on_box(a_tilde, b_tilde, center, halfwidth, losses, cap: float) -> np.ndarray:
+    """Prove ``r(T_K(eps)) > cap`` for **every** gain of boxes of gains and every loss of
+    an interval: a box a design problem with the exact condition may discard.
+
+    Parameters
+    ----------
+    a_tilde, b_tilde : A~ (n, n), B~ (n, m).
+    center : box centres K_c, shape (boxes, m, n) (or (m, n) for one box).
+    halfwidth : half-widths h >= 0 of the boxes, same shape (|K_ij - K_c,ij| <= h_ij).
+    losses : (eps_lo, eps_hi), 0 <= eps_lo <= eps_hi <= 1: the losses to cover.
+    cap : the rate, > 0.
+
+    Returns
+    -------
+    bool array (boxes,): True where the proof succeeded (never True for a box holding a
+    gain with ``r(T_K(eps)) <= cap`` at some eps of the interval); False proves nothing.
+
+    Notes
+    -----
+    Collatz-Wielandt for the PSD cone (``T_K`` maps it into itself): if ``S >= 0``,
+    ``S != 0`` and ``T_K(S) - c S > 0`` (positive definite), then ``T_K(S) >= (c + d) S`` for
+    some d > 0, so ``tr T_K^j(S) >= (c + d)^j tr S`` and ``r(T_K) >= c + d > c``. Take ``S``
+    the PSD part of the Perron eigenmatrix of ``T_{K_c}`` at the interval's midpoint. With
+    ``K = K_c + D``, ``A_c = A~ + B~ K_c``,
+
+    ``T_K(S) = T_{K_c}(S) + (1-eps)[B~ D S A_c' + A_c S D' B~' + B~ D S D' B~']``,
+
+    and the last term is PSD. For any invertible ``G`` (here ``S^{-1/2}``, which whitens
+    the Perron direction; ``G X G' > 0`` iff ``X > 0``), by Weyl
+    ``lambda_min(G (T_K(S) - cS) G') >= lambda_min(G M(eps) G') - 2 (1-eps) |G B~|_2 |h|_F
+    |S A_c' G'|_2`` with ``M(eps) = T_{K_c}(S) - cS`` (``|D|_2 <= |D|_F <= |h|_F``). ``M`` is
+    affine in eps, so the right side is concave in eps and its minimum over the interval is
+    at an end: both ends are checked, each with a margin for the rounding of the products
+    and of ``eigvalsh``. ``S`` and ``G`` need not be exact: any PSD ``S != 0`` and any
+    invertible ``G`` make the argument hold.
+    """
+    a_t = np.asarray(a_tilde, float)
+    b_t = np.asarray(b_tilde, float)
+    n, m = a_t.shape[0], b_t.shape[1]
+    kc = np.asarray(center, float).reshape(-1, m, n)
+    h = np.broadcast_to(np.abs(np.asarray(halfwidth, float)).reshape(-1, m, n), kc.shape)
+    lo, hi = (float(v) for v in losses)
+    if not (0.0 <= lo <= hi <= 1.0) or not (np.isfinite(cap) and cap > 0):
+        raise InvalidArgumentError(f"losses must satisfy 0 <= eps_lo <= eps_hi <= 1 and cap "
+                                   f"> 0, got losses = ({lo}, {hi}), cap = {cap}")
+    out = np.zeros(kc.shape[0], dtype=bool)
+    good = np.all(np.isfinite(kc), axis=(1, 2)) & np.all(np.isfinite(h), axis=(1, 2))
+    if not np.any(good):
+        return out
+    kc_g, h_g = kc[good], h[good]
+    _, d = _sym_maps(n)
+    t = second_moment_sym(a_t, b_t, kc_g, 0.5 * (lo + hi))
+    w, v = np.linalg.eig(t)
+    top = np.argmax(np.abs(w), axis=-1)
+    s_vec = np.real(np.take_along_axis(v, top[:, None, None], axis=-1)[..., 0])
+    s = (s_vec @ d.T).reshape(-1, n, n)  # rebuild the symmetric matrix from its triangle
+    s = 0.5 * (s + np.swapaxes(s, 1, 2))
+    s *= np.where(np.einsum("bii->b", s) < 0, -1.0, 1.0)[:, None, None]
+    ev, evec = np.linalg.eigh(s)  # its PSD part (the eigenmatrix is PSD up to rounding)
+    s = np.einsum("bij,bj,bkj->bik", evec, np.clip(ev, 0.0, None), evec)
+    nrm = np.abs(s).max(axis=(1, 2))
+    ok = nrm > 0
+    s = s / np.where(ok, nrm, 1.0)[:, None, None]
+    s = 0.5 * (s + np.swapaxes(s, 1, 2))
+    ev, evec = np.linalg.eigh(s)
+    ok &= ev[:, 0] > 1e-12  # G = S^{-1/2} (a near-singular S proves nothing: skipped)
+    g = np.einsum("bij,bj,bkj->bik", evec, 1.0 / np.sqrt(np.clip(ev, 1e-12, None)), evec)
+    a_c = a_t + np.einsum("ij,bjk->bik", b_t, kc_g)
+    gb = np.linalg.norm(np.einsum("bij,jk->bik", g, b_t), ord=2, axis=(1, 2))
+    sag = np.linalg.norm(np.einsum("bij,bkj,blk->bil", s, a_c, g), ord=2, axis=(1, 2))
+    slope = 2.0 * gb * np.sqrt(np.sum(h_g ** 2, axis=(1, 2))) * sag
+    ulp = np.finfo(float).eps
+    gn2 = np.linalg.norm(g, ord=2, axis=(1, 2)) ** 2
+    proved = ok.copy()
+    ta = np.einsum("ij,bjk,lk->bil", a_t, s, a_t)
+    tc = np.einsum("bij,bjk,blk->bil", a_c, s, a_c)
+    for eps in (lo, hi):
+        mat = np.einsum("bij,bjk,blk->bil", g, eps * ta + (1.0 - eps) * tc - cap * s, g)
+        mat = 0.5 * (mat + np.swapaxes(mat, 1, 2))
+        scale = (eps * np.abs(ta).max(axis=(1, 2)) + (1.0 - eps) * np.abs(tc).max(axis=(1, 2))
+                 + cap) * gn2
+        margin = 256 * n * n * ulp * scale
+        least = np.linalg.eigvalsh(mat)[:, 0]
+        proved &= least - (1.0 - eps) * slope - margin > 0
+    out[np.flatnonzero(good)] = proved
+    return out
