@@ -79,3 +79,17 @@ def test_a_box_holding_a_gain_below_the_cap_is_never_proved():
 def test_bad_losses_are_named():
     with pytest.raises(InvalidArgumentError, match="losses"):
         rate_exceeds_on_box([[1.0]], [[1.0]], [[0.0]], [[0.1]], (0.5, 0.2), 0.9)
+
+
+def test_a_radius_stands_for_the_box():
+    """The proof uses only a bound on |K - K_c|_F: the box's |h|_F gives the same answer,
+    and a radius far too large proves nothing."""
+    sc = table2()
+    a, b = sc.plant.a_tilde, sc.plant.b_tilde
+    kc = np.random.default_rng(5).uniform(-3.0, 3.0, (200, 1, 3))
+    h = np.full(kc.shape, 0.02)
+    by_box = rate_exceeds_on_box(a, b, kc, h, (0.2, 0.2), 1.0)
+    by_radius = rate_exceeds_on_box(a, b, kc, 0.0, (0.2, 0.2), 1.0,
+                                    radius=np.full(200, np.sqrt(3) * 0.02))
+    assert np.array_equal(by_box, by_radius) and by_box.any()
+    assert not rate_exceeds_on_box(a, b, kc, 0.0, (0.2, 0.2), 1.0, radius=1e3).any()

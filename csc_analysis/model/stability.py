@@ -199,7 +199,8 @@ def lyapunov_certificate(a_tilde, b_tilde, gain, loss: float, cap: float) -> Lya
     return LyapunovCertificate(True, cap, p, min_p, min_r)
 
 
-def rate_exceeds_on_box(a_tilde, b_tilde, center, halfwidth, losses, cap: float) -> np.ndarray:
+def rate_exceeds_on_box(a_tilde, b_tilde, center, halfwidth, losses, cap: float,
+                        radius=None) -> np.ndarray:
     """Prove ``r(T_K(eps)) > cap`` for **every** gain of boxes of gains and every loss of
     an interval: a box a design problem with the exact condition may discard.
 
@@ -210,6 +211,9 @@ def rate_exceeds_on_box(a_tilde, b_tilde, center, halfwidth, losses, cap: float)
     halfwidth : half-widths h >= 0 of the boxes, same shape (|K_ij - K_c,ij| <= h_ij).
     losses : (eps_lo, eps_hi), 0 <= eps_lo <= eps_hi <= 1: the losses to cover.
     cap : the rate, > 0.
+    radius : optional, (boxes,): a bound on ``|K - K_c|_F`` over each set instead of the
+        box's ``|h|_F`` (the argument uses nothing else of the box: e.g. a box in rotated
+        coordinates ``K = K_c + T z``, T orthogonal, has ``|K - K_c|_F <= |h_z|_F``).
 
     Returns
     -------
@@ -239,7 +243,8 @@ def rate_exceeds_on_box(a_tilde, b_tilde, center, halfwidth, losses, cap: float)
     b_t = np.asarray(b_tilde, float)
     n, m = a_t.shape[0], b_t.shape[1]
     kc = np.asarray(center, float).reshape(-1, m, n)
-    h = np.broadcast_to(np.abs(np.asarray(halfwidth, float)).reshape(-1, m, n), kc.shape)
+    h = np.abs(np.asarray(halfwidth, float))
+    h = np.broadcast_to(h if h.ndim == 0 else h.reshape(-1, m, n), kc.shape)
     lo, hi = (float(v) for v in losses)
     if not (0.0 <= lo <= hi <= 1.0) or not (np.isfinite(cap) and cap > 0):
         raise InvalidArgumentError(f"losses must satisfy 0 <= eps_lo <= eps_hi <= 1 and cap "
@@ -269,7 +274,9 @@ def rate_exceeds_on_box(a_tilde, b_tilde, center, halfwidth, losses, cap: float)
     a_c = a_t + np.einsum("ij,bjk->bik", b_t, kc_g)
     gb = np.linalg.norm(np.einsum("bij,jk->bik", g, b_t), ord=2, axis=(1, 2))
     sag = np.linalg.norm(np.einsum("bij,bkj,blk->bil", s, a_c, g), ord=2, axis=(1, 2))
-    slope = 2.0 * gb * np.sqrt(np.sum(h_g ** 2, axis=(1, 2))) * sag
+    rad = (np.sqrt(np.sum(h_g ** 2, axis=(1, 2))) if radius is None else
+           np.broadcast_to(np.abs(np.asarray(radius, float)).reshape(-1), out.shape)[good])
+    slope = 2.0 * gb * rad * sag
     ulp = np.finfo(float).eps
     gn2 = np.linalg.norm(g, ord=2, axis=(1, 2)) ** 2
     proved = ok.copy()
