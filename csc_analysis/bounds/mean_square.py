@@ -110,3 +110,49 @@ def is_mean_square_stable(a_tilde, b_tilde, gain, loss) -> np.ndarray | bool:
     """``r(T_K) < 1`` (vectorised like :func:`mean_square_rate`)."""
     r = mean_square_rate(a_tilde, b_tilde, gain, loss)
     return bool(r < 1.0) if isinstance(r, float) else r < 1.0
+
+
+class SeparatingMatrix:
+    """A PSD ``S`` (trace 1) maximising ``t`` in ``T_K(S) - cap S >= t I``: the matrix with
+    which :func:`csc_analysis.model.stability.rate_exceeds_on_box` proves ``r(T_K) > cap``
+    on a box around K where the Perron eigenmatrix is near-singular (a closed loop that keeps
+    a Jordan block of A~ has a rank-deficient Perron matrix, and the whitened test then
+    proves nothing).
+
+    One small SDP (cvxpy, Clarabel), compiled once per state dimension with the operator
+    and the cap as parameters (DPP) and re-solved per gain. The matrix returned is only a
+    candidate: it is projected on the PSD cone and the proof is made (or not) by
+    ``rate_exceeds_on_box``, outside the solver.
+    """
+
+    def __init__(self, n: int) -> None:
+        import cvxpy as cp
+
+        self.n = int(n)
+        self._s = cp.Variable((n, n), symmetric=True)
+        self._t = cp.Variable()
+        self._w = cp.Parameter((n * n, n * n))
+        self._cap = cp.Parameter(nonneg=True)
+        img = cp.reshape(self._w @ cp.vec(self._s, order="C"), (n, n), order="C")
+        m = 0.5 * (img + img.T) - self._cap * self._s
+        self._prob = cp.Problem(cp.Maximize(self._t),
+                                [self._s >> 0, cp.trace(self._s) == 1,
+                                 m >> self._t * np.eye(n), self._t <= 1.0])
+
+    def __call__(self, a_tilde, b_tilde, gain, loss: float, cap: float):
+        """``(S, t)`` at one gain (m, n); ``(None, nan)`` where the solver fails."""
+        import cvxpy as cp
+
+        a_t = np.asarray(a_tilde, float)
+        self._w.value = _operator(a_t, np.asarray(b_tilde, float),
+                                  np.asarray(gain, float), np.asarray(float(loss)))
+        self._cap.value = float(cap)
+        try:
+            self._prob.solve(solver=cp.CLARABEL)
+        except cp.error.SolverError:
+            return None, np.nan
+        if self._s.value is None or self._prob.status not in ("optimal", "optimal_inaccurate"):
+            return None, np.nan
+        s = 0.5 * (self._s.value + self._s.value.T)
+        ev, evec = np.linalg.eigh(s)
+        return (evec * np.clip(ev, 0.0, None)) @ evec.T, float(self._t.value)

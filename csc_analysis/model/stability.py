@@ -199,8 +199,46 @@ def lyapunov_certificate(a_tilde, b_tilde, gain, loss: float, cap: float) -> Lya
     return LyapunovCertificate(True, cap, p, min_p, min_r)
 
 
+def _perron_matrix(a_t, b_t, kc, eps) -> np.ndarray:
+    """The PSD part of the Perron eigenmatrix of ``T_K(eps)`` at each gain of ``kc``."""
+    n = a_t.shape[0]
+    _, d = _sym_maps(n)
+    w, v = np.linalg.eig(second_moment_sym(a_t, b_t, kc, eps))
+    top = np.argmax(np.abs(w), axis=-1)
+    s_vec = np.real(np.take_along_axis(v, top[:, None, None], axis=-1)[..., 0])
+    s = (s_vec @ d.T).reshape(-1, n, n)  # rebuild the symmetric matrix from its triangle
+    s = 0.5 * (s + np.swapaxes(s, 1, 2))
+    s *= np.where(np.einsum("bii->b", s) < 0, -1.0, 1.0)[:, None, None]
+    ev, evec = np.linalg.eigh(s)  # its PSD part (the eigenmatrix is PSD up to rounding)
+    return np.einsum("bij,bj,bkj->bik", evec, np.clip(ev, 0.0, None), evec)
+
+
+def _proved(a_t, b_t, kc, rad, lo, hi, cap, s, g) -> np.ndarray:
+    """The test of :func:`rate_exceeds_on_box` with the matrices ``S`` (PSD) and ``G``
+    (invertible), both (boxes, n, n)."""
+    n = a_t.shape[0]
+    a_c = a_t + np.einsum("ij,bjk->bik", b_t, kc)
+    gb = np.linalg.norm(np.einsum("bij,jk->bik", g, b_t), ord=2, axis=(1, 2))
+    sag = np.linalg.norm(np.einsum("bij,bkj,blk->bil", s, a_c, g), ord=2, axis=(1, 2))
+    slope = 2.0 * gb * rad * sag
+    ulp = np.finfo(float).eps
+    gn2 = np.linalg.norm(g, ord=2, axis=(1, 2)) ** 2
+    proved = np.ones(kc.shape[0], dtype=bool)
+    ta = np.einsum("ij,bjk,lk->bil", a_t, s, a_t)
+    tc = np.einsum("bij,bjk,blk->bil", a_c, s, a_c)
+    for eps in (lo, hi):
+        mat = np.einsum("bij,bjk,blk->bil", g, eps * ta + (1.0 - eps) * tc - cap * s, g)
+        mat = 0.5 * (mat + np.swapaxes(mat, 1, 2))
+        scale = (eps * np.abs(ta).max(axis=(1, 2)) + (1.0 - eps) * np.abs(tc).max(axis=(1, 2))
+                 + cap) * gn2
+        margin = 256 * n * n * ulp * scale
+        least = np.linalg.eigvalsh(mat)[:, 0]
+        proved &= least - (1.0 - eps) * slope - margin > 0
+    return proved
+
+
 def rate_exceeds_on_box(a_tilde, b_tilde, center, halfwidth, losses, cap: float,
-                        radius=None) -> np.ndarray:
+                        radius=None, s=None) -> np.ndarray:
     """Prove ``r(T_K(eps)) > cap`` for **every** gain of boxes of gains and every loss of
     an interval: a box a design problem with the exact condition may discard.
 
@@ -214,6 +252,10 @@ def rate_exceeds_on_box(a_tilde, b_tilde, center, halfwidth, losses, cap: float,
     radius : optional, (boxes,): a bound on ``|K - K_c|_F`` over each set instead of the
         box's ``|h|_F`` (the argument uses nothing else of the box: e.g. a box in rotated
         coordinates ``K = K_c + T z``, T orthogonal, has ``|K - K_c|_F <= |h_z|_F``).
+    s : optional PSD matrices ``S`` (boxes, n, n) or (n, n) to use instead of the Perron
+        eigenmatrix (any PSD ``S != 0`` is valid; e.g. one that maximises the least
+        eigenvalue of ``T_{K_c}(S) - cap S``, :func:`csc_analysis.bounds.mean_square.
+        separating_matrix`, where the Perron matrix is near-singular).
 
     Returns
     -------
@@ -237,7 +279,8 @@ def rate_exceeds_on_box(a_tilde, b_tilde, center, halfwidth, losses, cap: float,
     affine in eps, so the right side is concave in eps and its minimum over the interval is
     at an end: both ends are checked, each with a margin for the rounding of the products
     and of ``eigvalsh``. ``S`` and ``G`` need not be exact: any PSD ``S != 0`` and any
-    invertible ``G`` make the argument hold.
+    invertible ``G`` make the argument hold; the test is made with ``G = S^{-1/2}`` (where
+    S is not near-singular) and with ``G = I``, and either suffices.
     """
     a_t = np.asarray(a_tilde, float)
     b_t = np.asarray(b_tilde, float)
@@ -254,41 +297,23 @@ def rate_exceeds_on_box(a_tilde, b_tilde, center, halfwidth, losses, cap: float,
     if not np.any(good):
         return out
     kc_g, h_g = kc[good], h[good]
-    _, d = _sym_maps(n)
-    t = second_moment_sym(a_t, b_t, kc_g, 0.5 * (lo + hi))
-    w, v = np.linalg.eig(t)
-    top = np.argmax(np.abs(w), axis=-1)
-    s_vec = np.real(np.take_along_axis(v, top[:, None, None], axis=-1)[..., 0])
-    s = (s_vec @ d.T).reshape(-1, n, n)  # rebuild the symmetric matrix from its triangle
-    s = 0.5 * (s + np.swapaxes(s, 1, 2))
-    s *= np.where(np.einsum("bii->b", s) < 0, -1.0, 1.0)[:, None, None]
-    ev, evec = np.linalg.eigh(s)  # its PSD part (the eigenmatrix is PSD up to rounding)
-    s = np.einsum("bij,bj,bkj->bik", evec, np.clip(ev, 0.0, None), evec)
-    nrm = np.abs(s).max(axis=(1, 2))
-    ok = nrm > 0
-    s = s / np.where(ok, nrm, 1.0)[:, None, None]
-    s = 0.5 * (s + np.swapaxes(s, 1, 2))
-    ev, evec = np.linalg.eigh(s)
-    ok &= ev[:, 0] > 1e-12  # G = S^{-1/2} (a near-singular S proves nothing: skipped)
-    g = np.einsum("bij,bj,bkj->bik", evec, 1.0 / np.sqrt(np.clip(ev, 1e-12, None)), evec)
-    a_c = a_t + np.einsum("ij,bjk->bik", b_t, kc_g)
-    gb = np.linalg.norm(np.einsum("bij,jk->bik", g, b_t), ord=2, axis=(1, 2))
-    sag = np.linalg.norm(np.einsum("bij,bkj,blk->bil", s, a_c, g), ord=2, axis=(1, 2))
     rad = (np.sqrt(np.sum(h_g ** 2, axis=(1, 2))) if radius is None else
            np.broadcast_to(np.abs(np.asarray(radius, float)).reshape(-1), out.shape)[good])
-    slope = 2.0 * gb * rad * sag
-    ulp = np.finfo(float).eps
-    gn2 = np.linalg.norm(g, ord=2, axis=(1, 2)) ** 2
-    proved = ok.copy()
-    ta = np.einsum("ij,bjk,lk->bil", a_t, s, a_t)
-    tc = np.einsum("bij,bjk,blk->bil", a_c, s, a_c)
-    for eps in (lo, hi):
-        mat = np.einsum("bij,bjk,blk->bil", g, eps * ta + (1.0 - eps) * tc - cap * s, g)
-        mat = 0.5 * (mat + np.swapaxes(mat, 1, 2))
-        scale = (eps * np.abs(ta).max(axis=(1, 2)) + (1.0 - eps) * np.abs(tc).max(axis=(1, 2))
-                 + cap) * gn2
-        margin = 256 * n * n * ulp * scale
-        least = np.linalg.eigvalsh(mat)[:, 0]
-        proved &= least - (1.0 - eps) * slope - margin > 0
+    if s is None:
+        s_g = _perron_matrix(a_t, b_t, kc_g, 0.5 * (lo + hi))
+    else:
+        s_g = np.broadcast_to(np.asarray(s, float).reshape(-1, n, n), kc.shape[:1] + (n, n))
+        s_g = s_g[good]
+    nrm = np.abs(s_g).max(axis=(1, 2))
+    ok = np.isfinite(nrm) & (nrm > 0)
+    s_g = s_g / np.where(ok, nrm, 1.0)[:, None, None]
+    s_g = 0.5 * (s_g + np.swapaxes(s_g, 1, 2))
+    ev, evec = np.linalg.eigh(s_g)
+    ok &= ev[:, 0] >= 0.0  # the argument needs S >= 0
+    whiten = ev[:, 0] > 1e-12  # G = S^{-1/2}; G = I for every S
+    g = np.einsum("bij,bj,bkj->bik", evec, 1.0 / np.sqrt(np.clip(ev, 1e-12, None)), evec)
+    proved = ok & whiten & _proved(a_t, b_t, kc_g, rad, lo, hi, cap, s_g, g)
+    eye = np.broadcast_to(np.eye(n), s_g.shape)
+    proved |= ok & _proved(a_t, b_t, kc_g, rad, lo, hi, cap, s_g, eye)
     out[np.flatnonzero(good)] = proved
     return out
