@@ -302,7 +302,7 @@ def rate_exceeds_on_box(a_tilde, b_tilde, center, halfwidth, losses, cap: float,
     if s is None:
         s_g = _perron_matrix(a_t, b_t, kc_g, 0.5 * (lo + hi))
     else:
-        s_g = np.broadcast_to(np.asarray(s, float).reshape(-1, n, n), kc.shape[:1] + (n, n))
+        s_g = np.broadcast_to(np.asarray(s, float).reshape(-1, n, n), (kc.shape[0], n, n))
         s_g = s_g[good]
     nrm = np.abs(s_g).max(axis=(1, 2))
     ok = np.isfinite(nrm) & (nrm > 0)
