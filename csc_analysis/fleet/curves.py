@@ -46,9 +46,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..model.links import LN2
-from ..model.queues import _packet_loss_derived
+from ..model.queues import _packet_loss_derived, _phi1, _phi2
 from ..validation import check_choice
 from .costs import CostTable
+from .fastbound import interval_bounds
 from .fastcap import log_attenuation
 from .scenario import Fleet
 
@@ -194,6 +195,131 @@ def _interval_lb(la: LinkArrays, mu_u_a, mu_u_b, mu_d_a, mu_d_b):
     return np.where(ok, e, np.inf)
 
 
+def _loss_slope(a, b):
+    """``G(a, b) = -d eps_c / d a`` at the scaled rates ``a = mu_u D``, ``b = mu_d D`` (> 0).
+
+    From ``eps_c = e^{-b} + int_0^1 b e^{-b t - a (1 - t)} dt`` (first passage of the
+    downlink's delay, Theorem 2): ``G = int_0^1 b (1 - t) e^{-b t - a (1 - t)} dt``, i.e.
+    ``b e^{-a} phi2(b - a)`` for b >= a and ``b e^{-b} (phi1 - phi2)(a - b)`` for b < a
+    (``phi1(z) = (1 - e^{-z})/z``, ``phi2(z) = (e^{-z} - 1 + z)/z^2``), both without
+    cancellation. By symmetry of eps_c, ``-d eps_c / d b = G(b, a)``."""
+    c = b - a
+    z = np.abs(c)
+    p2 = _phi2(z)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        big = z >= 1.0
+        zz = np.where(big, z, 1.0)
+        psi = np.where(big, (-np.expm1(-zz) - zz * np.exp(-zz)) / (zz * zz), _phi1(z) - p2)
+        return np.where(c >= 0, b * np.exp(-a) * p2, b * np.exp(-b) * psi)
+
+
+def _slope_range(a0, a1, b0, b1):
+    """``(G_min, G_max)`` of ``G(a, b) = -d eps_c/d a`` (:func:`_loss_slope`) over the box
+    ``[a0, a1] x [b0, b1]`` (0 < a0 <= a1, 0 < b0 <= b1).
+
+    In ``G = int_0^1 b (1-t) e^{-b t - a (1-t)} dt`` the integrand decreases in a, and its
+    ratio to the integrand at b0 is ``(b/b0) e^{-(b-b0) t}``, which lies in
+    ``[min(1, (b1/b0) e^{-(b1-b0)}), b1/b0]`` (``ln b - b`` is concave, so its least value
+    on [b0, b1] is at an end). Hence ``G(a1, b0) min(1, (b1/b0) e^{-(b1-b0)}) <= G <=
+    G(a0, b0) b1/b0`` on the box."""
+    r = b1 / b0
+    kappa = np.minimum(1.0, r * np.exp(-(b1 - b0)))
+    return _loss_slope(a1, b0) * kappa, _loss_slope(a0, b0) * r
+
+
+def _min_of_max(e_a, k1, e_b, k2, h):
+    """``min_{0 <= s <= h} max(e_a + k1 s, e_b + k2 (h - s))``; a NaN line is left out
+    (both NaN: -inf). The maximum of two lines is convex in s: its least value is at an end
+    or where the lines cross."""
+    u1 = np.isfinite(e_a) & np.isfinite(k1)
+    u2 = np.isfinite(e_b) & np.isfinite(k2)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        ea, eb = np.where(u1, e_a, -np.inf), np.where(u2, e_b, -np.inf)
+        kk1, kk2 = np.where(u1, k1, 0.0), np.where(u2, k2, 0.0)
+        f0 = np.maximum(ea, eb + kk2 * h)
+        fh = np.maximum(ea + kk1 * h, eb)
+        den = kk1 + kk2
+        s = np.where(den != 0, (eb + kk2 * h - ea) / np.where(den != 0, den, 1.0), -1.0)
+        inside = u1 & u2 & (s > 0) & (s < h)
+        fs = np.where(inside, ea + kk1 * np.where(inside, s, 0.0), np.inf)
+        out = np.minimum(np.minimum(f0, fh), fs)
+    return np.where(u1 | u2, out, -np.inf)
+
+
+#: relative margin taken off the second-order bound (the capacities' and eps_c's rounding
+#: and truncation errors are ~1e-15 relative; this covers them with room)
+SECOND_ORDER_MARGIN = 1e-12
+
+
+def _interval_lb2(la: LinkArrays, xa, xb, mua, mub, mda, mdb, s_ua, s_da, s_ub, s_db):
+    """Second-order lower bound of the least loss over the feasible splits of intervals
+    ``[x_a, x_b]`` of W_u (rows: loops, columns: intervals; NaN where it does not apply).
+
+    Write ``A(x) = D mu_u(x)``, ``B(x) = D mu_d(W - x)`` (D = D_c,max): A is concave and
+    increasing, B concave and decreasing in x (:mod:`module docstring <.curves>`). Inputs:
+    the rates at the ends (``mua = mu_u(x_a)``, ``mub = mu_u(x_b)``, ``mda = mu_d(W - x_a)``,
+    ``mdb = mu_d(W - x_b)``) and the slopes of chords just outside the interval, ``s_ua``,
+    ``s_da`` [1/s per Hz] of mu_u(x) and mu_d(W - x) on some ``[y, x_a]``, ``s_ub``,
+    ``s_db`` on some ``[x_b, z]`` (NaN: no chord there).
+
+    *Concavity.* For ``x = x_a + s`` in the interval, ``A(x) - A(x_a) <= A'(x_a) s <= D s_ua
+    s`` and ``B(x_a) - B(x) >= -B'(x_a) s >= -D s_da s`` (a chord to the left of x_a is at
+    least as steep upward, at most as steep downward, as the tangent at x_a); from the
+    right end, with ``x = x_b - r``: ``A(x_b) - A(x) >= D s_ub r`` and ``B(x) - B(x_b) <= -D
+    s_db r``.
+
+    *Mean value.* ``eps_c(P(x)) - eps_c(P(x_a)) = -G_a(xi) (A(x) - A(x_a)) - G_b(xi) (B(x) -
+    B(x_a))`` with xi on the segment between the two points, inside the box ``[a0, a1] x
+    [b0, b1]`` of the interval's rates, G_a, G_b the partial slopes (:func:`_loss_slope`,
+    bounded on the box by :func:`_slope_range`). Hence, with ``e_a = eps_c(P(x_a))``,
+    ``eps(x) >= e_a + k1 s``, ``k1 = D (Gmin_b (-s_da) - Gmax_a s_ua)``, and from the right
+    ``eps(x) >= e_b + k2 r``, ``k2 = D (Gmin_a s_ub - Gmax_b (-s_db))``; the least of the
+    larger of the two lines (:func:`_min_of_max`) bounds the loss on the interval from
+    below. The slack is of second order in the width (the slopes' spread over the box times
+    the rates' change), where the box corner ``eps_c(A(x_b), B(x_a))`` loses the first
+    order.
+
+    *Feasibility.* Only feasible splits count (P1b: ``mu_u >= theta_u lambda_u`` and then
+    ``mu_d >= c_d theta_d lambda_u``, :func:`min_total_bandwidth`), so the box's lower ends
+    are raised to these needs; a rate below its need may be an upper bound
+    (:func:`_mu_exact`), so a line is used only where the rates it rests on (its end and its
+    chord's far point) are at or above their needs, hence exact. The result is the bound
+    less :data:`SECOND_ORDER_MARGIN` (relative), -inf where neither line applies.
+    """
+    d = la.d_max_s[:, None]
+    need_u = la.theta_u[:, None] * la.lambda_u[:, None]
+    need_d = la.c_d[:, None] * la.theta_d[:, None] * la.lambda_u[:, None]
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        a0 = d * np.maximum(mua, need_u)
+        a1 = d * mub
+        b0 = d * np.maximum(mdb, need_d)
+        b1 = d * mda
+        box = (a1 >= a0) & (b1 >= b0) & (a0 > 0) & (b0 > 0) & np.isfinite(a1) & np.isfinite(b1)
+        a0s, a1s = np.where(box, a0, 1.0), np.where(box, a1, 1.0)
+        b0s, b1s = np.where(box, b0, 1.0), np.where(box, b1, 1.0)
+        ga_min, ga_max = _slope_range(a0s, a1s, b0s, b1s)
+        gb_min, gb_max = _slope_range(b0s, b1s, a0s, a1s)
+        ok_a = box & (mua >= need_u) & (mda >= need_d)
+        ok_b = box & (mub >= need_u) & (mdb >= need_d)
+        e_a = np.where(ok_a, _packet_loss_derived(np.where(ok_a, mua, 1.0),
+                                                  np.where(ok_a, mda, 1.0), d), np.nan)
+        e_b = np.where(ok_b, _packet_loss_derived(np.where(ok_b, mub, 1.0),
+                                                  np.where(ok_b, mdb, 1.0), d), np.nan)
+        k1 = np.where(ok_a, d * (gb_min * (-s_da) - ga_max * s_ua), np.nan)
+        k2 = np.where(ok_b, d * (ga_min * s_ub - gb_max * (-s_db)), np.nan)
+        lb = _min_of_max(e_a, k1, e_b, k2, np.where(box, xb - xa, 0.0))
+    return np.where(box & np.isfinite(lb), lb * (1.0 - SECOND_ORDER_MARGIN), -np.inf)
+
+
+def _chord(x0, x1, m0, m1, need):
+    """Slope of the chord of a rate between x0 < x1 [1/s per Hz]; NaN where a rate is below
+    its ``need`` (possibly an upper bound, :func:`_mu_exact`) or not finite."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = (m1 - m0) / (x1 - x0)
+    ok = (m0 >= need) & (m1 >= need) & np.isfinite(s) & (x1 > x0)
+    return np.where(ok, s, np.nan)
+
+
 @dataclass(frozen=True, eq=False)
 class SplitBracket:
     """``eps_lo <= eps*(W) <= eps_hi``; ``w_u`` the split [Hz] whose exact loss is eps_hi
@@ -205,23 +331,51 @@ class SplitBracket:
 
 
 def split_bracket(la: LinkArrays, w, *, coarse: int = 16, branch: int = 8,
-                  levels: int = 6) -> SplitBracket:
-    """Certified bracket of the least loss at totals ``w`` (one per loop of ``la``)."""
+                  levels: int = 6, second_order: bool = True,
+                  compiled: bool = True) -> SplitBracket:
+    """Certified bracket of the least loss at totals ``w`` (one per loop of ``la``).
+
+    Each interval's lower bound is the larger of the box corner (module docstring) and,
+    with ``second_order``, :func:`_interval_lb2` (concavity of the rates and bounds on
+    eps_c's slopes over the box: tight to second order in the width). ``compiled``: the
+    bounds by :func:`.fastbound.interval_bounds` (equal to the NumPy reference to
+    rounding), else by the reference itself."""
     w = np.asarray(w, float)
     p = w.size
     t = np.linspace(0.0, 1.0, coarse + 1)[None, :]
     x = w[:, None] * t
     e, mu_u, mu_d = _points(la, w, x)
+    need_u = (la.theta_u * la.lambda_u)[:, None]
+    need_d = (la.c_d * la.theta_d * la.lambda_u)[:, None]
     cap = coarse + levels * (branch - 1)
-    xa = np.full((p, cap), np.nan)
-    xb = np.full((p, cap), np.nan)
+    nan = lambda: np.full((p, cap), np.nan)  # noqa: E731
+    xa, xb = nan(), nan()
     lb = np.full((p, cap), np.inf)
-    mua = np.full((p, cap), -np.inf)  # mu_u(x_a), mu_u(x_b), mu_d(W - x_a) per interval
-    mub = np.full((p, cap), -np.inf)
-    mda = np.full((p, cap), -np.inf)
+    # per interval: mu_u(x_a), mu_u(x_b), mu_d(W - x_a), mu_d(W - x_b), and the chords just
+    # outside it (left of x_a, right of x_b) of mu_u(x) and mu_d(W - x)
+    mua, mub, mda, mdb = nan(), nan(), nan(), nan()
+    sua, sda, sub_, sdb = nan(), nan(), nan(), nan()
     xa[:, :coarse], xb[:, :coarse] = x[:, :-1], x[:, 1:]
-    mua[:, :coarse], mub[:, :coarse], mda[:, :coarse] = mu_u[:, :-1], mu_u[:, 1:], mu_d[:, :-1]
-    lb[:, :coarse] = _interval_lb(la, mua[:, :coarse], mub[:, :coarse], mda[:, :coarse], None)
+    mua[:, :coarse], mub[:, :coarse] = mu_u[:, :-1], mu_u[:, 1:]
+    mda[:, :coarse], mdb[:, :coarse] = mu_d[:, :-1], mu_d[:, 1:]
+    cu = _chord(x[:, :-1], x[:, 1:], mu_u[:, :-1], mu_u[:, 1:], need_u)   # (p, coarse)
+    cd = _chord(x[:, :-1], x[:, 1:], mu_d[:, :-1], mu_d[:, 1:], need_d)
+    sua[:, 1:coarse], sda[:, 1:coarse] = cu[:, :-1], cd[:, :-1]
+    sub_[:, :coarse - 1], sdb[:, :coarse - 1] = cu[:, 1:], cd[:, 1:]
+    arrays = (xa, xb, mua, mub, mda, mdb, sua, sda, sub_, sdb)
+
+    def bound(vals):
+        if compiled:   # :mod:`.fastbound`: the same bounds in one loop
+            vals = [np.ascontiguousarray(v) for v in vals]
+            return interval_bounds(*vals, la.d_max_s, la.theta_u, la.theta_d, la.c_d,
+                                   la.lambda_u, second_order, SECOND_ORDER_MARGIN,
+                                   np.empty(vals[0].shape))
+        out = _interval_lb(la, vals[2], vals[3], vals[4], None)
+        if second_order:
+            out = np.where(np.isfinite(out), np.maximum(out, _interval_lb2(la, *vals)), out)
+        return out
+
+    lb[:, :coarse] = bound([arr[:, :coarse] for arr in arrays])
     j = np.argmin(e, axis=1)
     best_e = e[np.arange(p), j]
     best_x = x[np.arange(p), j]
@@ -240,12 +394,20 @@ def split_bracket(la: LinkArrays, w, *, coarse: int = 16, branch: int = 8,
         better = es[rows, jj] < best_e
         best_e = np.where(better, es[rows, jj], best_e)
         best_x = np.where(better, xs[rows, jj], best_x)
-        sub = _interval_lb(la, mu_us[:, :-1], mu_us[:, 1:], mu_ds[:, :-1], None)
-        sub = np.where(live[:, None], sub, np.inf)
+        cu = _chord(xs[:, :-1], xs[:, 1:], mu_us[:, :-1], mu_us[:, 1:], need_u)  # (p, branch)
+        cd = _chord(xs[:, :-1], xs[:, 1:], mu_ds[:, :-1], mu_ds[:, 1:], need_d)
+        # the sub-intervals' outside chords: the parent's at the two ends, the neighbours'
+        # inside (a chord from any point beyond the end gives the bound, :func:`_interval_lb2`)
+        left_u = np.concatenate([sua[rows, k][:, None], cu[:, :-1]], axis=1)
+        left_d = np.concatenate([sda[rows, k][:, None], cd[:, :-1]], axis=1)
+        right_u = np.concatenate([cu[:, 1:], sub_[rows, k][:, None]], axis=1)
+        right_d = np.concatenate([cd[:, 1:], sdb[rows, k][:, None]], axis=1)
+        subs = (xs[:, :-1], xs[:, 1:], mu_us[:, :-1], mu_us[:, 1:], mu_ds[:, :-1],
+                mu_ds[:, 1:], left_u, left_d, right_u, right_d)
+        sub = np.where(live[:, None], bound(subs), np.inf)
         # sub-interval 0 replaces the split one; the others take new slots
         new_cols = np.arange(used, used + branch - 1)
-        for arr, vals in ((xa, xs[:, :-1]), (xb, xs[:, 1:]), (mua, mu_us[:, :-1]),
-                          (mub, mu_us[:, 1:]), (mda, mu_ds[:, :-1]), (lb, sub)):
+        for arr, vals in zip((*arrays, lb), (*subs, sub), strict=True):
             keep = arr[rows, k]
             arr[rows, k] = np.where(live, vals[:, 0], keep)
             arr[:, new_cols] = np.where(live[:, None], vals[:, 1:], arr[:, new_cols])
