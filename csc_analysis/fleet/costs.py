@@ -59,6 +59,8 @@ from ..validation import check_positive_int
 
 #: shrink factors tried for the lower end (fact 3 of the module docstring)
 _SHRINK = (1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2)
+#: the largest shrink :meth:`CostTable.exact_pair` accepts from the upper end's matrix
+PAIR_SHRINK = 1e-8
 
 
 @dataclass(frozen=True, eq=False)
@@ -115,6 +117,50 @@ class CostTable:
         """
         x0 = np.asarray(x0, float)
         eps = np.asarray(loss, float)
+        hi, p, k, ok = self._policy(x0, eps, steps)
+        lo = self._shrink(p, eps, np.isfinite(hi) & ok) * hi
+        hi = np.where(ok, hi, np.inf)
+        lo = np.where(ok & np.isfinite(lo), lo, np.inf)
+        # a loss above the grid: the lower end of the table bracket still holds
+        tab_lo, _ = self.bracket(x0, eps, eps)
+        lo = np.where(ok, lo, tab_lo)
+        return lo, hi, k
+
+    def exact_pair(self, x0: np.ndarray, loss_lo, loss_hi, *, steps: int = 2):
+        """``(lo, hi)``: a lower bound of the cost at ``loss_lo`` and the exact cost of a gain
+        at ``loss_hi`` (the ends of a split's loss bracket, ``loss_lo <= loss_hi``), with one
+        policy iteration instead of two (:meth:`exact` at each end).
+
+        ``hi`` is :meth:`exact`'s. For ``lo`` the matrix P of that gain at ``loss_hi`` is
+        shrunk and checked as a sub-solution at ``loss_lo`` (fact 3 holds for any P with
+        ``g(P) >= P``, wherever it comes from; P >= P*(loss_hi) >= P*(loss_lo), fact 1, so a
+        small shrink passes when the two losses are close); where no shrink up to
+        :data:`PAIR_SHRINK` passes (a looser lower end than :meth:`exact`'s), :meth:`exact`
+        at ``loss_lo`` gives it. NaN losses: +inf."""
+        x0 = np.asarray(x0, float)
+        e_lo = np.asarray(loss_lo, float)
+        e_hi = np.asarray(loss_hi, float)
+        lo = np.full(e_lo.shape, np.inf)
+        hi = np.full(e_hi.shape, np.inf)
+        f_hi = np.isfinite(e_hi)
+        p = np.full((e_hi.size, x0.shape[1], x0.shape[1]), np.inf)
+        if f_hi.any():
+            h, p_h, _, ok = self._policy(x0[f_hi], e_hi[f_hi], steps)
+            hi[f_hi] = np.where(ok, h, np.inf)
+            p[f_hi] = p_h
+        f_lo = np.isfinite(e_lo)
+        todo = f_lo & np.isfinite(hi)
+        if todo.any():
+            # x0' P x0 = hi: the shrunk P's cost is (1 - d) hi
+            lo[todo] = self._shrink(p[todo], e_lo[todo], np.ones(int(todo.sum()), bool),
+                                    PAIR_SHRINK) * hi[todo]
+        rest = f_lo & ~np.isfinite(lo)
+        if rest.any():
+            lo[rest] = self.exact(x0[rest], e_lo[rest], steps=steps)[0]
+        return lo, hi
+
+    def _policy(self, x0, eps, steps):
+        """Policy iteration of :meth:`exact`: ``(hi, P, gains, ok)``, ok = loss on the grid."""
         m = self.losses.size
         k_up = np.searchsorted(self.losses, np.nan_to_num(eps, nan=2.0), "left")
         ok = k_up < m
@@ -136,10 +182,17 @@ class CostTable:
             k = np.where(better[:, None, None], k_new, k)
             p = np.where(better[:, None, None], p_new, p)
         hi = np.einsum("pi,pij,pj->p", x0, p, x0)
-        lo = np.full_like(hi, np.inf)
-        todo = np.isfinite(hi) & ok
+        return hi, p, k, ok
+
+    def _shrink(self, p, eps, todo, most: float = 1.0):
+        """``1 - d`` with the least d of :data:`_SHRINK` (up to ``most``) for which ``(1-d)
+        P`` is a checked sub-solution at ``eps`` (fact 3); +inf where none is (or not
+        ``todo``)."""
+        a, b, q, r = self.plant
+        lo = np.full(eps.shape, np.inf)
+        todo = todo.copy()
         for d in _SHRINK:
-            if not todo.any():
+            if not todo.any() or d > most:
                 break
             pl = (1.0 - d) * p[todo]
             g = _batched_riccati_map(pl, a, b, q, r, eps[todo])
@@ -147,14 +200,9 @@ class CostTable:
             sc = np.maximum(1.0, np.max(np.abs(pl), axis=(1, 2)))
             good = np.linalg.eigvalsh(0.5 * (gap + np.swapaxes(gap, 1, 2)))[:, 0] >= -1e-15 * sc
             idx = np.flatnonzero(todo)[good]
-            lo[idx] = (1.0 - d) * hi[idx]
+            lo[idx] = 1.0 - d
             todo[idx] = False
-        hi = np.where(ok, hi, np.inf)
-        lo = np.where(ok & np.isfinite(lo), lo, np.inf)
-        # a loss above the grid: the lower end of the table bracket still holds
-        tab_lo, _ = self.bracket(x0, eps, eps)
-        lo = np.where(ok, lo, tab_lo)
-        return lo, hi, k
+        return lo
 
 
 

@@ -364,21 +364,22 @@ def split_bracket(la: LinkArrays, w, *, coarse: int = 16, branch: int = 8,
     sub_[:, :coarse - 1], sdb[:, :coarse - 1] = cu[:, 1:], cd[:, 1:]
     arrays = (xa, xb, mua, mub, mda, mdb, sua, sda, sub_, sdb)
 
-    def bound(vals):
+    def bound(vals, best):
         if compiled:   # :mod:`.fastbound`: the same bounds in one loop
             vals = [np.ascontiguousarray(v) for v in vals]
             return interval_bounds(*vals, la.d_max_s, la.theta_u, la.theta_d, la.c_d,
                                    la.lambda_u, second_order, SECOND_ORDER_MARGIN,
+                                   np.ascontiguousarray(best, dtype=float),
                                    np.empty(vals[0].shape))
         out = _interval_lb(la, vals[2], vals[3], vals[4], None)
         if second_order:
             out = np.where(np.isfinite(out), np.maximum(out, _interval_lb2(la, *vals)), out)
         return out
 
-    lb[:, :coarse] = bound([arr[:, :coarse] for arr in arrays])
     j = np.argmin(e, axis=1)
     best_e = e[np.arange(p), j]
     best_x = x[np.arange(p), j]
+    lb[:, :coarse] = bound([arr[:, :coarse] for arr in arrays], best_e)
     rows = np.arange(p)
     used = coarse
     s = np.linspace(0.0, 1.0, branch + 1)[None, :]
@@ -387,8 +388,13 @@ def split_bracket(la: LinkArrays, w, *, coarse: int = 16, branch: int = 8,
         live = np.isfinite(lb[rows, k])
         a = np.where(live, xa[rows, k], 0.0)
         b = np.where(live, xb[rows, k], 0.0)
-        xs = a[:, None] + (b - a)[:, None] * s
-        es, mu_us, mu_ds = _points(la, w, xs)
+        # the interior points are new; the ends and their rates are the interval's own
+        xs = np.concatenate([a[:, None], a[:, None] + (b - a)[:, None] * s[:, 1:-1],
+                             b[:, None]], axis=1)
+        ei, mui, mdi = _points(la, w, xs[:, 1:-1])
+        es = np.concatenate([np.full((p, 1), np.inf), ei, np.full((p, 1), np.inf)], axis=1)
+        mu_us = np.concatenate([mua[rows, k][:, None], mui, mub[rows, k][:, None]], axis=1)
+        mu_ds = np.concatenate([mda[rows, k][:, None], mdi, mdb[rows, k][:, None]], axis=1)
         es = np.where(live[:, None], es, np.inf)
         jj = np.argmin(es, axis=1)
         better = es[rows, jj] < best_e
@@ -404,7 +410,7 @@ def split_bracket(la: LinkArrays, w, *, coarse: int = 16, branch: int = 8,
         right_d = np.concatenate([cd[:, 1:], sdb[rows, k][:, None]], axis=1)
         subs = (xs[:, :-1], xs[:, 1:], mu_us[:, :-1], mu_us[:, 1:], mu_ds[:, :-1],
                 mu_ds[:, 1:], left_u, left_d, right_u, right_d)
-        sub = np.where(live[:, None], bound(subs), np.inf)
+        sub = np.where(live[:, None], bound(subs, best_e), np.inf)
         # sub-interval 0 replaces the split one; the others take new slots
         new_cols = np.arange(used, used + branch - 1)
         for arr, vals in zip((*arrays, lb), (*subs, sub), strict=True):
@@ -480,16 +486,28 @@ class Curves:
                       None if self.monotone is None else self.monotone[idx])
 
 
+#: the split's branch and bound on the curves' points (:func:`split_bracket`): with the
+#: second-order bound, 8 coarse intervals and 6 levels of 4 bracket the least loss to ~1e-6
+#: relative (median 3e-7) with 27 evaluations of each capacity, where the first-order
+#: corner needed 16 + 24 x 7 = 184 for 5e-5
+SPLIT_GRID = {"coarse": 8, "branch": 4, "levels": 6}
+#: ... where a feasible split must be found close to the floor (the least-need bisection)
+#: or one point per loop is bracketed (the designs): the finer grid of issue 14
+NEED_GRID = {"coarse": 16, "branch": 8, "levels": 6}
+DESIGN_GRID = {"coarse": 16, "branch": 8, "levels": 12}
+
+
 def loop_costs(fleet: Fleet, tables: list[CostTable], la: LinkArrays, idx, w, *,
-               exact: bool = False, levels: int = 6, branch: int = 8):
+               exact: bool = False, grid: dict | None = None):
     """Bracket of V at totals ``w`` for loops ``idx`` (flat arrays of equal length).
 
     Returns ``(lo, hi, split)``; ``exact`` evaluates the cost at the split's own loss
-    (:meth:`CostTable.exact`) instead of the loss grid's bracket; ``levels`` of the split's
-    branch and bound (:func:`split_bracket`: more levels, a tighter lower end).
+    (:meth:`CostTable.exact_pair`) instead of the loss grid's bracket; ``grid`` the split's
+    branch and bound (:func:`split_bracket`'s ``coarse``, ``branch``, ``levels``; default
+    :data:`SPLIT_GRID`).
     """
     idx = np.asarray(idx)
-    sp = split_bracket(la.take(idx), w, levels=levels, branch=branch)
+    sp = split_bracket(la.take(idx), w, **(grid or SPLIT_GRID))
     lo = np.full(w.shape, np.inf)
     hi = np.full(w.shape, np.inf)
     groups = fleet.group[idx]
@@ -498,17 +516,10 @@ def loop_costs(fleet: Fleet, tables: list[CostTable], la: LinkArrays, idx, w, *,
         x0 = fleet.initial_state[idx[m]]
         tab = tables[int(g)]
         lo_g, hi_g = tab.bracket(x0, sp.eps_lo[m], sp.eps_hi[m])
-        if exact:  # c(eps*) lies between c(eps_lo) and c(eps_hi): evaluate both exactly
-            for which, e in (("lo", sp.eps_lo[m]), ("hi", sp.eps_hi[m])):
-                fin = np.isfinite(e)
-                if fin.any():
-                    l_e, h_e, _ = tab.exact(x0[fin], e[fin])
-                    if which == "lo":
-                        lo_g = lo_g.copy()
-                        lo_g[fin] = np.maximum(lo_g[fin], l_e)
-                    else:
-                        hi_g = hi_g.copy()
-                        hi_g[fin] = h_e
+        if exact:  # c(eps*) lies between c(eps_lo) and c(eps_hi): both ends at their loss
+            l_e, h_e = tab.exact_pair(x0, sp.eps_lo[m], sp.eps_hi[m])
+            lo_g = np.where(np.isfinite(sp.eps_lo[m]), np.maximum(lo_g, l_e), lo_g)
+            hi_g = np.where(np.isfinite(sp.eps_hi[m]), h_e, hi_g)
         lo[m], hi[m] = lo_g, hi_g
     return lo, hi, sp
 
@@ -531,7 +542,8 @@ def _bisect_need(fleet, tables, la, w0, which: str, iters: int = 26):
     idx = np.arange(n)
     a = np.minimum(min_total_bandwidth(la), w0) * (1 - 1e-12)
     b = np.full(n, w0 * NEED_CAP)
-    end = lambda w: loop_costs(fleet, tables, la, idx, w)[1 if which == "hi" else 0]  # noqa: E731
+    end = lambda w: loop_costs(fleet, tables, la, idx, w,  # noqa: E731
+                               grid=NEED_GRID)[1 if which == "hi" else 0]
     fin_b = np.isfinite(end(b))
     fin_w0 = np.isfinite(end(np.full(n, w0)))
     b = np.where(fin_w0, w0, b)     # most loops: search below W_0 only
@@ -579,8 +591,6 @@ def build_curves(fleet: Fleet, tables: list[CostTable], *, points: int = 48,
     return Curves(w, np.minimum(lo, hi), hi, w_need, w_floor, monotone=monotone)
 
 
-#: branch-and-bound levels of the split at each loop's design (one point per loop)
-DESIGN_LEVELS = 24
 
 
 def design_chunk(fleet: Fleet, tables: list[CostTable], w: np.ndarray,
@@ -591,7 +601,7 @@ def design_chunk(fleet: Fleet, tables: list[CostTable], w: np.ndarray,
     at that split (:func:`capacity_error`). One task per chunk on Dask (:mod:`.solve`)."""
     la = LinkArrays.from_fleet(fleet, variant)
     lo, hi, sp = loop_costs(fleet, tables, la, np.arange(fleet.n_loops), w, exact=True,
-                            levels=DESIGN_LEVELS)
+                            grid=DESIGN_GRID)
     return sp.w_u, sp.eps_hi, lo, hi, capacity_error(la, sp.w_u, w - sp.w_u)
 
 

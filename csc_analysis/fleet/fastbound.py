@@ -87,10 +87,14 @@ def _min_of_max(e_a, k1, e_b, k2, h):
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def interval_bounds(xa, xb, mua, mub, mda, mdb, sua, sda, sub, sdb, d, th_u, th_d, c_d,
-                    lam, second_order, margin, out):
+                    lam, second_order, margin, best, out):
     """``out[i, j]`` = the lower bound of the least loss on interval (i, j): the corner,
     raised by the second-order bound where it applies; +inf where the interval is
-    infeasible throughout. Rows are loops (per-row parameters), columns intervals."""
+    infeasible throughout. Rows are loops (per-row parameters), columns intervals.
+
+    Where the corner is already at or above ``best[i]`` (an achieved loss of row i) the
+    second-order bound is not computed: the interval cannot hold a better split, and the
+    corner is a valid bound (the least over the intervals is then set by others)."""
     p, k = xa.shape
     for i in range(p):
         need_u = th_u[i] * lam[i]
@@ -104,7 +108,7 @@ def interval_bounds(xa, xb, mua, mub, mda, mdb, sua, sda, sub, sdb, d, th_u, th_
                 out[i, j] = np.inf
                 continue
             lb = _loss(mb, da, di)
-            if second_order:
+            if second_order and lb < best[i]:
                 a0 = di * max(ma, need_u)
                 a1 = di * mb
                 b0 = di * max(db, need_d)

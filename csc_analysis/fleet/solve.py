@@ -17,11 +17,11 @@ Pipeline (each step's facts are derived in its module):
 4. :func:`~.allocate.allocate` on the coarse curves, then once more on the curves refined
    around each loop's allocation (local grid, costs evaluated at the split's own loss),
    and a last time on a grid graded around it (:func:`graded_offsets`: spacing ``s0 +
-   u^2/2`` in u = ln W, so no segment's step loses more than about lambda W s0) with the
-   split bracketed to ~4e-5 (:data:`TIGHT_LEVELS`) within :data:`TIGHT_WIDTH` of it: the
+   u^2/2`` in u = ln W, so no segment's step loses more than about lambda W s0): the
    dual's lower bound is loose by the price times the width of each loop's best-response
    segment plus the lower ends' own slack, and both are small there (issue 21: certified
-   gaps of ~1e-4 where three uniform passes left 2e-3);
+   gaps of ~1e-4 where three uniform passes left 2e-3; the split's second-order bound,
+   :func:`~.curves.split_bracket`, keeps the slack near 1e-6 at every point);
 5. each loop's design at its W_i: the split of least loss (certified bracket), the
    loss-aware gain at that loss, its exact cost and mean-square stability.
 """
@@ -150,14 +150,6 @@ def curves_chunk(fleet: Fleet, tables: list[CostTable], points: int, n_fleet: in
     return build_curves(fleet, tables, points=points, n_fleet=n_fleet, variant=variant)
 
 
-#: (levels, branch) of the split's branch and bound at the graded pass's central points
-#: ((6, 8) elsewhere): a relative bracket of the loss of about 5e-5 (against 4e-4)
-TIGHT_LEVELS = (24, 8)
-#: ... at the points within this distance in ln W of the allocation: where a looser lower
-#: end (a few 1e-4 relative) would undercut the cost's rise away from the optimum
-TIGHT_WIDTH = 0.2
-
-
 def graded_offsets(points: int, half_width: float) -> np.ndarray:
     """``points`` offsets u = ln(W / W_i) on [-half_width, half_width], spaced ``s(u) = s0 +
     u^2 / 2`` (s0 the least that fits): the dual's step bound loses about lambda times the
@@ -199,19 +191,7 @@ def refine_chunk(fleet: Fleet, tables: list[CostTable], curves: Curves, w_alloc:
         w = lo_w[:, None] * (hi_w / lo_w)[:, None] ** t
     la = LinkArrays.from_fleet(fleet, variant)
     idx = np.repeat(np.arange(n), points)
-    if graded:   # the central points carry the dual bound: a tighter split bracket there
-        lo, hi = np.empty((n, points)), np.empty((n, points))
-        mid = np.abs(u) <= TIGHT_WIDTH
-        for sel, (lev, br) in ((mid, TIGHT_LEVELS), (~mid, (6, 8))):
-            k = int(sel.sum())
-            if not k:
-                continue
-            lo_s, hi_s, _ = loop_costs(fleet, tables, la, np.repeat(np.arange(n), k),
-                                       w[:, sel].ravel(), exact=True, levels=lev, branch=br)
-            lo[:, sel], hi[:, sel] = lo_s.reshape(n, k), hi_s.reshape(n, k)
-        lo, hi = lo.ravel(), hi.ravel()
-    else:
-        lo, hi, _ = loop_costs(fleet, tables, la, idx, w.ravel(), exact=True)
+    lo, hi, _ = loop_costs(fleet, tables, la, idx, w.ravel(), exact=True)
     ww = np.concatenate([curves.w, w], axis=1)
     ll = np.concatenate([curves.lo, lo.reshape(n, points)], axis=1)
     hh = np.concatenate([curves.hi, hi.reshape(n, points)], axis=1)
