@@ -332,14 +332,17 @@ class SplitBracket:
 
 def split_bracket(la: LinkArrays, w, *, coarse: int = 16, branch: int = 8,
                   levels: int = 6, second_order: bool = True,
-                  compiled: bool = True) -> SplitBracket:
+                  compiled: bool = True, floors=None) -> SplitBracket:
     """Certified bracket of the least loss at totals ``w`` (one per loop of ``la``).
 
     Each interval's lower bound is the larger of the box corner (module docstring) and,
     with ``second_order``, :func:`_interval_lb2` (concavity of the rates and bounds on
     eps_c's slopes over the box: tight to second order in the width). ``compiled``: the
     bounds by :func:`.fastbound.interval_bounds` (equal to the NumPy reference to
-    rounding), else by the reference itself."""
+    rounding), else by the reference itself. ``floors``: per pair the two links' floor
+    shares (:func:`_floor_parts`); the split that gives each link its share plus half the
+    excess is evaluated too (a feasible split just above the floor, where the feasible
+    splits are too few for the grid to meet)."""
     w = np.asarray(w, float)
     p = w.size
     t = np.linspace(0.0, 1.0, coarse + 1)[None, :]
@@ -379,6 +382,13 @@ def split_bracket(la: LinkArrays, w, *, coarse: int = 16, branch: int = 8,
     j = np.argmin(e, axis=1)
     best_e = e[np.arange(p), j]
     best_x = x[np.arange(p), j]
+    if floors is not None:
+        fu, fd = floors
+        xc = np.clip(fu + 0.5 * (w - fu - fd), 0.0, w)
+        ec = _points(la, w, xc[:, None])[0][:, 0]
+        better = ec < best_e
+        best_e = np.where(better, ec, best_e)
+        best_x = np.where(better, xc, best_x)
     lb[:, :coarse] = bound([arr[:, :coarse] for arr in arrays], best_e)
     rows = np.arange(p)
     used = coarse
@@ -426,7 +436,32 @@ def split_bracket(la: LinkArrays, w, *, coarse: int = 16, branch: int = 8,
 
 
 def min_total_bandwidth(la: LinkArrays) -> np.ndarray:
-    """Least W_u + W_d at which some split meets P1b and Theorem 1's domain [Hz].
+    """Least W_u + W_d at which some split meets P1b and Theorem 1's domain [Hz]
+    (the sum of :func:`_floor_parts`)."""
+    fu, fd = floor_parts(la)
+    return fu + fd
+
+
+_FLOORS: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def floor_parts(la: LinkArrays) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_floor_parts`, kept for the process per link parameters (a chunk's passes ask
+    for the same loops' floors several times)."""
+    key = la.variant.encode() + b"".join(
+        np.ascontiguousarray(getattr(la, f)).tobytes() for f in
+        ("theta_u", "theta_d", "sb_u", "sb_d", "lambda_u", "c_d"))
+    if key not in _FLOORS:
+        if len(_FLOORS) > 64:
+            _FLOORS.clear()
+        _FLOORS[key] = _floor_parts(la)
+    return _FLOORS[key]
+
+
+def _floor_parts(la: LinkArrays) -> tuple[np.ndarray, np.ndarray]:
+    """Each link's least bandwidth [Hz] at the least rates P1b allows (the uplink's
+    ``mu_u = theta_u lambda_u``, the downlink's need there); the sum is the floor of
+    :func:`min_total_bandwidth`.
 
     P1b needs ``C_u >= lambda_u``, i.e. ``mu_u >= theta_u lambda_u``, and the downlink
     branch then needs ``mu_d >= c_d theta_d lambda_u`` at the least C_u (in both branches of
@@ -457,7 +492,7 @@ def min_total_bandwidth(la: LinkArrays) -> np.ndarray:
     inv = inv_exact if la.variant == "exact" else inv_derived
     mu_u = la.theta_u * la.lambda_u
     mu_d = la.c_d * la.theta_d * la.lambda_u
-    return inv(mu_u, la.theta_u, la.sb_u) + inv(mu_d, la.theta_d, la.sb_d)
+    return inv(mu_u, la.theta_u, la.sb_u), inv(mu_d, la.theta_d, la.sb_d)
 
 
 @dataclass(frozen=True, eq=False)
@@ -507,7 +542,8 @@ def loop_costs(fleet: Fleet, tables: list[CostTable], la: LinkArrays, idx, w, *,
     :data:`SPLIT_GRID`).
     """
     idx = np.asarray(idx)
-    sp = split_bracket(la.take(idx), w, **(grid or SPLIT_GRID))
+    fu, fd = floor_parts(la)
+    sp = split_bracket(la.take(idx), w, floors=(fu[idx], fd[idx]), **(grid or SPLIT_GRID))
     lo = np.full(w.shape, np.inf)
     hi = np.full(w.shape, np.inf)
     groups = fleet.group[idx]
@@ -529,16 +565,47 @@ def loop_costs(fleet: Fleet, tables: list[CostTable], la: LinkArrays, idx, w, *,
 NEED_CAP = 1e6
 
 
-def _bisect_need(fleet, tables, la, w0, which: str, iters: int = 26):
+#: relative excess over the feasibility floor at which :func:`_need_at_floor` tries a split
+NEED_RTOL = 1e-9
+
+
+def _need_at_floor(fleet, tables, la, w_cap):
+    """Per loop: ``W = floor (1 + NEED_RTOL)`` [Hz] where the split that gives each link its
+    floor share plus half the excess (:func:`_floor_parts`) is feasible with a loss on its
+    cost table (a certified cost: a servable total, within NEED_RTOL of the least, which is
+    at or above the floor); NaN where it is not, or W is above ``w_cap``. At the floor the
+    rates just carry the traffic; most loops' loss is already below the critical loss there,
+    and this one exact evaluation replaces their bisection."""
+    fu, fd = floor_parts(la)
+    w = (fu + fd) * (1.0 + NEED_RTOL)
+    e = split_loss(la, w, fu + 0.5 * (w - fu - fd))
+    hi = np.full(w.shape, np.inf)
+    for g in np.unique(fleet.group):
+        m = fleet.group == g
+        hi[m] = tables[int(g)].bracket(fleet.initial_state[m], e[m], e[m])[1]
+    return np.where(np.isfinite(hi) & (w <= w_cap), w, np.nan)
+
+
+def _bisect_need(fleet, tables, la, w0, which: str, iters: int = 26, _direct: bool = True):
     """Least total with a finite ``which`` end ('hi' or 'lo') of the cost bracket: geometric
     bisection between the feasibility floor (:func:`min_total_bandwidth`, below which no split
     exists) and twice the floor where that already serves (most loops: at the floor the
     rates just carry the traffic and the loss is already below the critical loss), else W_0
     or ``NEED_CAP * W_0``; ``iters`` steps (relative width 0.69 2^-26 = 1e-8 from twice the
     floor, at most 4e-7 from W_0 = 1e9 floors). For 'hi' the returned total is servable
-    (upper end of the final interval); for 'lo' every total below it is certified
-    unservable (lower end)."""
+    (upper end of the final interval; :func:`_need_at_floor` first, the bisection only for
+    the loops it does not serve); for 'lo' every total below it is certified unservable
+    (lower end)."""
     n = fleet.n_loops
+    if which == "hi" and _direct:   # most loops: served just above the floor
+        direct = _need_at_floor(fleet, tables, la, w0 * NEED_CAP)
+        rest = np.flatnonzero(~np.isfinite(direct))
+        if rest.size < n:
+            out = direct.copy()
+            if rest.size:
+                out[rest] = _bisect_need(fleet.take(rest), tables, la.take(rest), w0, which,
+                                         iters, _direct=False)
+            return out
     idx = np.arange(n)
     a = np.minimum(min_total_bandwidth(la), w0) * (1 - 1e-12)
     b = np.full(n, w0 * NEED_CAP)

@@ -60,13 +60,13 @@ STATUSES = ("optimal", "bound", "infeasible")
 class SolveOptions:
     """Grid sizes and tolerances (defaults for the CLI; tests use the same)."""
 
-    points: int = 48            # coarse curve grid per loop
+    points: int = 24            # coarse curve grid per loop
     #: (points, f) per refinement pass: a local grid on [W/f, W f] around the previous
     #: allocation and the dual best response
-    refine: tuple[tuple[int, float], ...] = ((32, 1.25),)
+    refine: tuple[tuple[int, float], ...] = ((16, 1.25),)
     #: (points, half-width in ln W) of the last pass: a grid graded around each loop's
     #: allocation (:func:`graded_offsets`); None: no such pass
-    graded: tuple[int, float] | None = (160, 1.0)
+    graded: tuple[int, float] | None = (120, 1.0)
     loss_points: int = 512      # loss grid of the cost tables
     gap_tol: float = 1e-2       # status "optimal" when the certified relative gap is below
     chunk: int = 2000           # loops per chunk (at most; smaller on Dask for balance)
