@@ -9,11 +9,15 @@ capacity, with its own error bound) and, for the exact capacity, a grid and Bren
 public ``service_rate(..., "exact")``; the loss-aware cost by ``known_optima.loss_aware_cost``
 (value and policy iteration to a fixed point, own code).
 
-Mutations tried (each fails a test here): ``k1`` in ``fastbound.interval_bounds`` with
-``ga_min`` in place of ``ga_max`` (an optimistic slope: the lower end rises above the least
-loss, ``test_split_bracket_brackets_the_least_loss``); the factor ``kappa`` of
-``_slope_range`` set to 1 (``test_slope_range_contains_the_slopes``); the second-order bound
-switched off (``second_order=False`` by default: ``test_second_order_bound_is_tight``).
+Mutations tried: the concavity chords of ``fastbound.interval_bounds`` taken on the
+interval itself instead of beyond its ends (an optimistic tangent) fails
+``test_split_bracket_brackets_the_least_loss`` and
+``test_interval_bound_below_the_least_loss_on_the_interval``; the factor ``kappa`` of
+``_slope_range`` set to 1 fails ``test_slope_range_contains_the_slopes``; the second-order
+bound switched off fails ``test_second_order_bound_is_tight``. ``ga_min`` in place of
+``ga_max`` in the kernel's ``k1`` (a slope bound too small by O(width), which stays below
+the least loss on every case tried) is caught only by
+``test_compiled_bounds_equal_the_numpy_reference``.
 """
 
 from __future__ import annotations
@@ -24,13 +28,11 @@ import pytest
 import scipy.optimize
 from known_optima import least_loss, loss_aware_cost
 
-from csc_analysis.fleet import random_fleet
 from csc_analysis.fleet import curves as fc
+from csc_analysis.fleet import random_fleet
 from csc_analysis.fleet.solve import tables_for
 from csc_analysis.model.links import service_rate
 from csc_analysis.model.queues import arrival_rate_limit, packet_loss
-
-mpmath.mp.dps = 40
 
 
 def _eps_mp(a, b):
@@ -47,11 +49,12 @@ def test_loss_slope_against_mpmath():
     b[:10] = a[:10] * (1 + 1e-9)          # next to the removable singularity a = b
     b[10:20] = a[10:20] + rng.uniform(0.5, 1.5, 10)   # |a - b| about 1: both branches
     g = fc._loss_slope(a, b)
-    for ai, bi, gi in zip(a, b, g, strict=True):
-        ref = -mpmath.diff(lambda s, bi=bi: _eps_mp(s, bi), mpmath.mpf(ai))
-        assert gi == pytest.approx(float(ref), rel=1e-11)
-    # and -d eps / d b is the same function with the arguments swapped (eps is symmetric)
-    ref_b = -mpmath.diff(lambda s: _eps_mp(a[30], s), mpmath.mpf(b[30]))
+    with mpmath.workdps(40):
+        for ai, bi, gi in zip(a, b, g, strict=True):
+            ref = -mpmath.diff(lambda s, bi=bi: _eps_mp(s, bi), mpmath.mpf(ai))
+            assert gi == pytest.approx(float(ref), rel=1e-11)
+        # and -d eps / d b is the same function with the arguments swapped (eps symmetric)
+        ref_b = -mpmath.diff(lambda s: _eps_mp(a[30], s), mpmath.mpf(b[30]))
     assert fc._loss_slope(b[30:31], a[30:31])[0] == pytest.approx(float(ref_b), rel=1e-11)
 
 
@@ -210,3 +213,50 @@ def test_least_need_at_the_floor_is_servable_and_least():
         ok = ((service_rate(xs, up, "exact") / up.theta >= lam)
               & (arrival_rate_limit(xs, w - xs, up, dn, sc.network.c_d, "exact") >= lam))
         assert not ok.any()
+
+
+@pytest.mark.timeout(60)
+def test_interval_bound_below_the_least_loss_on_the_interval():
+    """The compiled bound of single intervals around the optimal split (widths 0.3-10 % of
+    W, chords from neighbours of the same width), against the least loss on each interval
+    by a dense grid and Brent on the public functions (derived capacity): never above it,
+    and within second order of it (the corner alone: first order)."""
+    from csc_analysis.fleet.fastbound import interval_bounds
+
+    f, scs = _loops()
+    la = fc.LinkArrays.from_fleet(f, "derived")
+    rng = np.random.default_rng(8)
+    w_tot = 1.5e6
+    gaps, gaps_corner = [], []
+    for i in range(f.n_loops):
+        sc = scs[i]
+        ref = least_loss(sc, w0=w_tot)
+        if not np.isfinite(ref.eps_ref):
+            continue
+        for rel_h in (3e-3, 3e-2, 1e-1):
+            h = rel_h * w_tot
+            xa = ref.w_u - rng.uniform(0.1, 0.9) * h
+            pts = xa + h * np.arange(-1, 3)            # neighbours on both sides
+            if pts[0] <= 0 or pts[-1] >= w_tot:
+                continue
+            mu_u = service_rate(pts, sc.uplink.params)
+            mu_d = service_rate(w_tot - pts, sc.downlink.params)
+            col = lambda v: np.array([[v]])  # noqa: E731
+            args = [col(pts[1]), col(pts[2]), col(mu_u[1]), col(mu_u[2]), col(mu_d[1]),
+                    col(mu_d[2]), col((mu_u[1] - mu_u[0]) / h), col((mu_d[1] - mu_d[0]) / h),
+                    col((mu_u[3] - mu_u[2]) / h), col((mu_d[3] - mu_d[2]) / h)]
+            one = la.take([i])
+            out = np.empty((1, 1))
+            lb = interval_bounds(*args, one.d_max_s, one.theta_u, one.theta_d, one.c_d,
+                                 one.lambda_u, True, fc.SECOND_ORDER_MARGIN,
+                                 np.array([np.inf]), out)[0, 0]
+            corner = interval_bounds(*args, one.d_max_s, one.theta_u, one.theta_d, one.c_d,
+                                     one.lambda_u, False, 0.0, np.array([np.inf]),
+                                     np.empty((1, 1)))[0, 0]
+            # the least loss on [x_a, x_b]: the optimum lies inside, so it is eps*
+            assert lb <= ref.eps_ref and corner <= ref.eps_ref
+            gaps.append((ref.eps_ref - lb) / ref.eps_ref / rel_h ** 2)
+            gaps_corner.append((ref.eps_ref - corner) / ref.eps_ref / rel_h)
+    assert len(gaps) >= 12
+    # slack / width^2 stays bounded (second order); the corner's slack / width does not vanish
+    assert max(gaps) <= 10.0 * np.median(gaps_corner)
