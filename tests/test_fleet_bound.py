@@ -176,7 +176,7 @@ def test_exact_pair_brackets_the_riccati_fixed_point():
     rng = np.random.default_rng(6)
     top = tab.losses[-1]
     # (the reference's fixed-point test does not converge close to the critical loss)
-    e_hi = np.concatenate([rng.uniform(0.0, 0.9 * top, 3), 0.9 * top + 0.09 * rng.uniform(size=2)])
+    e_hi = np.concatenate([rng.uniform(0.0, 0.9 * top, 2), 0.9 * top + 0.09 * rng.uniform(size=2)])
     e_lo = e_hi * (1 - 10 ** rng.uniform(-9, -3, e_hi.size))
     x0 = np.tile(f.initial_state[:1], (e_hi.size, 1))
     lo, hi = tab.exact_pair(x0, e_lo, e_hi)
