@@ -31,12 +31,20 @@ on each curve, and :mod:`.allocate` stays correct without it.
 
 **The split, certified (vectorised over (loop, W) pairs).** On the budget line W_u ranges
 over (0, W). On an interval ``[x_a, x_b]`` of W_u, ``mu_u <= mu_u(x_b)`` and ``mu_d <=
-mu_d(W - x_a)``, and eps_c decreases in both, so ``eps_c(mu_u(x_b), mu_d(W - x_a))`` is a
-lower bound of the loss on the whole interval; intervals on which P1b or the domain fails
-at those optimistic ends are infeasible throughout and are dropped. A best-first
-branch-and-bound (split the interval of least lower bound into ``branch`` parts, ``levels``
-times, all pairs at once) gives ``eps_lo <= eps* <= eps_hi``, ``eps_hi`` the exact loss of a
-feasible split (``w_u``), for the capacity variant of the :class:`LinkArrays`.
+mu_d(W - x_a)``, and eps_c decreases in both, so ``eps_c(mu_u(x_b), mu_d(W - x_a))`` (the
+box corner) is a lower bound of the loss on the whole interval; intervals on which P1b or
+the domain fails at those optimistic ends are infeasible throughout and are dropped. The
+corner is loose to first order in the width; the **second-order bound**
+(:func:`_interval_lb2`, issue 21) raises it from the concavity of both rates (chords just
+outside the interval bound their tangents) and bounds on eps_c's two slopes over the
+interval's box of rates (:func:`_slope_range`), so that 8 coarse intervals and 6 levels of
+4 bracket the least loss to ~1e-6 relative where the corner needed 184 evaluations for
+5e-5. A best-first branch-and-bound (split the interval of least lower bound into
+``branch`` parts, ``levels`` times, all pairs at once; the bounds compiled in
+:mod:`.fastbound`) gives ``eps_lo <= eps* <= eps_hi``, ``eps_hi`` the exact loss of a
+feasible split (``w_u``), for the capacity variant of the :class:`LinkArrays`; the split
+that gives each link its floor share plus half the excess is evaluated too (just above the
+floor the feasible splits are too few for the grid to meet).
 """
 
 from __future__ import annotations
