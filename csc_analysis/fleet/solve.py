@@ -67,6 +67,10 @@ class SolveOptions:
     #: (points, half-width in ln W) of the last pass: a grid graded around each loop's
     #: allocation (:func:`graded_offsets`); None: no such pass
     graded: tuple[int, float] | None = (120, 1.0)
+    #: (loops, points): a fleet of fewer loops gets this many graded points instead (its
+    #: certified gap is not averaged over many loops: the step bound's loss at the price's
+    #: marginal loops is a larger share of the total; the cost per loop is the same)
+    graded_small: tuple[int, int] | None = (100, 240)
     loss_points: int = 512      # loss grid of the cost tables
     gap_tol: float = 1e-2       # status "optimal" when the certified relative gap is below
     chunk: int = 2000           # loops per chunk (at most; smaller on Dask for balance)
@@ -289,8 +293,11 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
                                               for c in idx])
                 return None, np.concatenate([p[3] for p in parts])
 
+        graded = opt.graded
+        if graded and opt.graded_small and fleet.n_loops < opt.graded_small[0]:
+            graded = (max(graded[0], opt.graded_small[1]), graded[1])
         passes = [(p, f, False) for p, f in opt.refine] + (
-            [(*opt.graded, True)] if opt.graded else [])
+            [(*graded, True)] if graded else [])
         passes = passes if cost == "loss_aware" else []
         alloc = first = allocate(cc, w0, evaluate=evaluate, gap_tol=opt.gap_tol,
                                  convex=convex, fallback=not passes)
