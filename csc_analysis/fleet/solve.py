@@ -17,11 +17,11 @@ Pipeline (each step's facts are derived in its module):
 4. :func:`~.allocate.allocate` on the coarse curves, then once more on the curves refined
    around each loop's allocation (local grid, costs evaluated at the split's own loss),
    and a last time on a grid graded around it (:func:`graded_offsets`: spacing ``s0 +
-   u^2/2`` in u = ln W, so no segment's step loses more than about lambda W s0) with the
-   split bracketed to ~4e-5 (:data:`TIGHT_LEVELS`) within :data:`TIGHT_WIDTH` of it: the
+   u^2/2`` in u = ln W, so no segment's step loses more than about lambda W s0): the
    dual's lower bound is loose by the price times the width of each loop's best-response
    segment plus the lower ends' own slack, and both are small there (issue 21: certified
-   gaps of ~1e-4 where three uniform passes left 2e-3);
+   gaps of ~1e-4 where three uniform passes left 2e-3; the split's second-order bound,
+   :func:`~.curves.split_bracket`, keeps the slack near 1e-6 at every point);
 5. each loop's design at its W_i: the split of least loss (certified bracket), the
    loss-aware gain at that loss, its exact cost and mean-square stability.
 """
@@ -60,13 +60,17 @@ STATUSES = ("optimal", "bound", "infeasible")
 class SolveOptions:
     """Grid sizes and tolerances (defaults for the CLI; tests use the same)."""
 
-    points: int = 48            # coarse curve grid per loop
+    points: int = 24            # coarse curve grid per loop
     #: (points, f) per refinement pass: a local grid on [W/f, W f] around the previous
     #: allocation and the dual best response
-    refine: tuple[tuple[int, float], ...] = ((32, 1.25),)
+    refine: tuple[tuple[int, float], ...] = ((16, 1.25),)
     #: (points, half-width in ln W) of the last pass: a grid graded around each loop's
     #: allocation (:func:`graded_offsets`); None: no such pass
-    graded: tuple[int, float] | None = (160, 1.0)
+    graded: tuple[int, float] | None = (120, 1.0)
+    #: (loops, points): a fleet of fewer loops gets this many graded points instead (its
+    #: certified gap is not averaged over many loops: the step bound's loss at the price's
+    #: marginal loops is a larger share of the total; the cost per loop is the same)
+    graded_small: tuple[int, int] | None = (100, 240)
     loss_points: int = 512      # loss grid of the cost tables
     gap_tol: float = 1e-2       # status "optimal" when the certified relative gap is below
     chunk: int = 2000           # loops per chunk (at most; smaller on Dask for balance)
@@ -150,14 +154,6 @@ def curves_chunk(fleet: Fleet, tables: list[CostTable], points: int, n_fleet: in
     return build_curves(fleet, tables, points=points, n_fleet=n_fleet, variant=variant)
 
 
-#: (levels, branch) of the split's branch and bound at the graded pass's central points
-#: ((6, 8) elsewhere): a relative bracket of the loss of about 5e-5 (against 4e-4)
-TIGHT_LEVELS = (24, 8)
-#: ... at the points within this distance in ln W of the allocation: where a looser lower
-#: end (a few 1e-4 relative) would undercut the cost's rise away from the optimum
-TIGHT_WIDTH = 0.2
-
-
 def graded_offsets(points: int, half_width: float) -> np.ndarray:
     """``points`` offsets u = ln(W / W_i) on [-half_width, half_width], spaced ``s(u) = s0 +
     u^2 / 2`` (s0 the least that fits): the dual's step bound loses about lambda times the
@@ -199,19 +195,7 @@ def refine_chunk(fleet: Fleet, tables: list[CostTable], curves: Curves, w_alloc:
         w = lo_w[:, None] * (hi_w / lo_w)[:, None] ** t
     la = LinkArrays.from_fleet(fleet, variant)
     idx = np.repeat(np.arange(n), points)
-    if graded:   # the central points carry the dual bound: a tighter split bracket there
-        lo, hi = np.empty((n, points)), np.empty((n, points))
-        mid = np.abs(u) <= TIGHT_WIDTH
-        for sel, (lev, br) in ((mid, TIGHT_LEVELS), (~mid, (6, 8))):
-            k = int(sel.sum())
-            if not k:
-                continue
-            lo_s, hi_s, _ = loop_costs(fleet, tables, la, np.repeat(np.arange(n), k),
-                                       w[:, sel].ravel(), exact=True, levels=lev, branch=br)
-            lo[:, sel], hi[:, sel] = lo_s.reshape(n, k), hi_s.reshape(n, k)
-        lo, hi = lo.ravel(), hi.ravel()
-    else:
-        lo, hi, _ = loop_costs(fleet, tables, la, idx, w.ravel(), exact=True)
+    lo, hi, _ = loop_costs(fleet, tables, la, idx, w.ravel(), exact=True)
     ww = np.concatenate([curves.w, w], axis=1)
     ll = np.concatenate([curves.lo, lo.reshape(n, points)], axis=1)
     hh = np.concatenate([curves.hi, hi.reshape(n, points)], axis=1)
@@ -309,8 +293,11 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
                                               for c in idx])
                 return None, np.concatenate([p[3] for p in parts])
 
+        graded = opt.graded
+        if graded and opt.graded_small and fleet.n_loops < opt.graded_small[0]:
+            graded = (max(graded[0], opt.graded_small[1]), graded[1])
         passes = [(p, f, False) for p, f in opt.refine] + (
-            [(*opt.graded, True)] if opt.graded else [])
+            [(*graded, True)] if graded else [])
         passes = passes if cost == "loss_aware" else []
         alloc = first = allocate(cc, w0, evaluate=evaluate, gap_tol=opt.gap_tol,
                                  convex=convex, fallback=not passes)
