@@ -86,6 +86,44 @@ if _CPU_LOG:
             fh.write(f"{item.nodeid}\t{own:.3f}\t{kids:.3f}\t{w1 - w0:.3f}\n")
 
 
+# --- Numba's compiled engine, compiled once per machine, not once per worker. On a fresh
+# clone (CI) there is no Numba cache: optimize/compiled.py's loop and scorer take ~20 s of
+# CPU to compile (fleet/fastcap.py ~1 s), ~0.5 s to load once cached. Unsynchronised, both
+# xdist workers compile them at the same time in their first DE test. Here each worker, before
+# collecting, takes a lock and compiles or loads them: the first compiles and writes the
+# cache while the second waits (the ~20 s it would have spent compiling), then loads it;
+# the notebook kernels, subprocesses and Dask workers started later load it too.
+def _compile_numba_once() -> None:
+    import fcntl
+    import hashlib
+    import tempfile
+    from pathlib import Path
+
+    import numpy as np
+
+    import csc_analysis
+    from csc_analysis.fleet import fastcap
+    from csc_analysis.model.design import P1Problem
+    from csc_analysis.optimize import compiled
+
+    key = f"{Path(csc_analysis.__file__).resolve()}|{os.environ.get('NUMBA_CACHE_DIR', '')}"
+    lock = Path(tempfile.gettempdir()) / (
+        "csc-numba-" + hashlib.sha1(key.encode()).hexdigest()[:16] + ".lock")
+    with open(lock, "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            compiled.warm_up(compiled.pack(P1Problem.from_scenarios([_table2()])))
+            # both compiled branches of the exact capacity (a + x >= 100; x > 1 below it)
+            fastcap.log_attenuation(np.array([200.0, 3.0]), np.array([30.0, 5.0]))
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def pytest_configure(config):
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        _compile_numba_once()
+
+
 # --- pytest-xdist (``-n 2 --dist loadgroup``): each test file runs whole on one worker, so
 # its module-scoped fixtures are built once; test_report joins test_derivations' group (the
 # session's ``derivation_rows``); the notebooks (no shared fixtures) spread one by one.
