@@ -212,8 +212,14 @@ def test_certify_off_keeps_the_grid_identity_and_on_changes_it():
 
 def test_on_a_local_dask_cluster_and_resumed_equals_in_process(tmp_path, chunk):
     """The certified variables from 2 local Dask workers (one chunk each), from a scheduler
-    address (2 worker processes), and from a store that was stopped after one chunk and
-    resumed equal the in-process chunk."""
+    address, and from a store that was stopped after one chunk and resumed equal the
+    in-process chunk.
+
+    The scheduler's workers are 2 threads of this process behind a TCP scheduler: tasks and
+    results still cross the wire serialised, as with any address, while the fresh worker
+    processes (imports, per-process caches, SCIP in a new process) are the ``workers=2``
+    run's; a second process cluster cost ~10 s of CPU for nothing more (test_sweep's
+    loopback cluster covers an address with worker processes)."""
     import logging
 
     from distributed import LocalCluster
@@ -222,8 +228,9 @@ def test_on_a_local_dask_cluster_and_resumed_equals_in_process(tmp_path, chunk):
     g = make_grid(AXES, BASE, CERT | {"chunk_size": 2})
     dist = run_sweep(g, tmp_path / "d", workers=2, progress=False)
     assert dist.executor == "local Dask cluster, 2 workers" and dist.computed_chunks == 2
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, protocol="tcp://",
                       dashboard_address=":0", silence_logs=logging.ERROR) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://")
         sched = run_sweep(g, tmp_path / "s", scheduler=cluster.scheduler_address,
                           progress=False)
     assert sched.executor.startswith("Dask scheduler") and sched.computed_chunks == 2
