@@ -2,16 +2,19 @@
 loss; the batched Theorem 4 scan against :func:`conservatism`; the compiled relaxation
 against a freshly compiled one.
 
-References: :func:`csc_analysis.bounds.lmi.best_rate` and ``max_tolerable_loss`` run at
-each sampled point (their own bisection, certificates re-checked in numpy), and for the
-AGV the closed form ``b(eps) = sqrt(eps)`` (Elia's bound with the double eigenvalue 1 of
-A~, attained: ``lmi`` module docstring), so ``e(rho) = rho^2`` for rho < 1.
+References: :func:`csc_analysis.bounds.lmi.best_rate` and ``max_tolerable_loss`` at each
+sampled point (their own bisection, certificates re-checked in numpy; the
+``max_tolerable_loss`` points stored in tests/data by tests/loss_table_references.py, one
+recomputed per run), and for the AGV the closed form ``b(eps) = sqrt(eps)`` (Elia's bound
+with the double eigenvalue 1 of A~, attained: ``lmi`` module docstring), so
+``e(rho) = rho^2`` for rho < 1.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from loss_table_references import load as load_bisections
 
 from csc_analysis.bounds import lmi
 from csc_analysis.bounds.loss_table import best_rate_bracket, loss_table, max_loss_bracket
@@ -22,17 +25,26 @@ from csc_analysis.scenario import table2
 TOL = 1e-6  # the per-point bisections' tolerance
 
 
+#: the plants: Table II's AGV, and a second plant with two inputs and an unstable coupled A~
+#: (solver claims count there)
+PLANTS = {"agv": (table2().plant.a_tilde, table2().plant.b_tilde),
+          "two_input": (np.array([[1.05, 0.2, 0.0], [0.0, 0.97, 0.3], [0.1, 0.0, 1.02]]),
+                        np.array([[0.0, 0.1], [0.1, 0.0], [0.05, 0.08]]))}
+#: the rates at which the per-point max_tolerable_loss bisection is the reference (stored)
+MAX_LOSS_RHOS = {"agv": [0.5, 0.9, 0.999], "two_input": [0.6, 0.95]}
+#: the stored point of two_input recomputed in every run (the cheaper of its two, ~3 s)
+RECOMPUTED = 1
+
+
 @pytest.fixture(scope="module")
 def agv():
-    sc = table2()
-    return sc.plant.a_tilde, sc.plant.b_tilde, loss_table(sc.plant.a_tilde, sc.plant.b_tilde)
+    a, b = PLANTS["agv"]
+    return a, b, loss_table(a, b)
 
 
 @pytest.fixture(scope="module")
 def two_input():
-    """A second plant: two inputs, an unstable coupled A~ (solver claims count here)."""
-    a = np.array([[1.05, 0.2, 0.0], [0.0, 0.97, 0.3], [0.1, 0.0, 1.02]])
-    b = np.array([[0.0, 0.1], [0.1, 0.0], [0.05, 0.08]])
+    a, b = PLANTS["two_input"]
     nodes = np.concatenate([np.linspace(0.0, 0.6, 13), [0.8, 1.0]])
     return a, b, loss_table(a, b, nodes)
 
@@ -71,16 +83,29 @@ def test_agv_brackets_hold_the_closed_form(agv):
 
 @pytest.mark.parametrize("case", ["agv", "two_input"])
 def test_max_loss_brackets_overlap_the_per_point_bisection(case, request):
+    """The per-point bisections are stored (tests/loss_table_references.py, 1.5-4.5 s a
+    point); the stored AGV intervals hold the closed form rho^2, and one two_input point is
+    recomputed here: the stored values are what ``max_tolerable_loss`` gives."""
     a, b, table = request.getfixturevalue(case)
-    rhos = [0.5, 0.9, 0.999] if case == "agv" else [0.6, 0.95]
+    rhos = MAX_LOSS_RHOS[case]
+    stored = load_bisections(case, a, b, rhos)
+    if case == "agv":
+        for r, s in zip(rhos, stored, strict=True):
+            s_lo, s_hi = s["loss_interval"]
+            assert s_lo <= r**2 <= s_hi and s_hi - s_lo <= 2 * TOL, (r, s)
+    else:
+        live = lmi.max_tolerable_loss(a, b, rhos[RECOMPUTED])
+        s = stored[RECOMPUTED]
+        assert live.certificate_verified
+        assert live.loss == pytest.approx(s["loss"], abs=TOL), (live.loss, s)
+        np.testing.assert_allclose(live.loss_interval, s["loss_interval"], rtol=0, atol=TOL)
     lo, hi = max_loss_bracket(table, rhos)
-    for r, l_t, h_t in zip(rhos, lo, hi, strict=True):
-        ref = lmi.max_tolerable_loss(a, b, r)
-        assert ref.certificate_verified
-        assert _overlap((l_t, h_t), ref.loss_interval), (r, (l_t, h_t), ref.loss_interval)
+    for r, l_t, h_t, ref in zip(rhos, lo, hi, stored, strict=True):
+        assert ref["certificate_verified"]
+        assert _overlap((l_t, h_t), ref["loss_interval"]), (r, (l_t, h_t), ref["loss_interval"])
         # the per-point answer (its certified lower end) lies in the table's bracket, up to
         # the per-point bisection's tolerance
-        assert l_t - 2 * TOL <= ref.loss <= h_t + 1e-12, (r, l_t, h_t, ref.loss)
+        assert l_t - 2 * TOL <= ref["loss"] <= h_t + 1e-12, (r, l_t, h_t, ref["loss"])
 
 
 def test_a_rate_no_gain_reaches_is_reported_infeasible():
