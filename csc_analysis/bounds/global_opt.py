@@ -9,7 +9,8 @@ How (:func:`certify_p1`):
 2. **Infeasibility, analytically** where it can be: if Theorem 4's gain-independent floor
    (:func:`~.global_model.rate_floor`) at ``eps_lower`` exceeds rho, no gain meets P1c at
    any reachable loss (status :data:`INFEASIBLE`, ``lower = inf``, no solver involved).
-3. **Spatial branch and bound** (SCIP through PySCIPOpt, :mod:`.global_model`) on V at
+3. **Spatial branch and bound** (SCIP through PySCIPOpt, :mod:`.global_model`; or, with
+   ``solver="bnb"``, the package's own on the gain, :mod:`.poly_bnb`) on V at
    ``eps_lower``: its dual bound is a lower bound on V(eps_lower) <= V(eps_min) = min P1.
    An optional warm start (a DE design) is moved to ``eps_lower`` with
    :func:`~.loss_reduction.transfer_gain` (cheaper, still feasible) and handed to SCIP.
@@ -317,7 +318,10 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
     loss : :func:`~.loss_reduction.reachable_loss` of this instance, when the caller has
         it (it does not depend on rho: :mod:`.grid_certify` shares it along a line of rho).
     solver : ``"scip"`` (default), ``"gurobi"`` or ``"both"`` (:mod:`.global_gurobi`:
-        the same reduced model on Gurobi; ``both`` requires the two brackets to overlap).
+        the same reduced model on Gurobi; ``both`` requires the two brackets to overlap),
+        or ``"bnb"`` (:func:`~.poly_bnb.certify_bnb`: the package's own branch and bound on
+        K, no external solver; one input and stability ``theorem4`` only; its time limit
+        is CPU time of the calling thread).
 
     Raises
     ------
@@ -328,6 +332,10 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
     gap, time_limit_s = _check_args(gap, time_limit_s)
     if not isinstance(problem, P1Problem):
         raise InvalidArgumentError(f"problem must be a P1Problem, got {type(problem).__name__}")
+    if solver == "bnb":
+        from .poly_bnb import certify_bnb
+        return certify_bnb(problem, gap=gap, time_limit_s=time_limit_s, warm_start=warm_start,
+                           instance=instance, cross_check=cross_check, loss=loss)
     if solver != "scip":
         if problem.stability != "theorem4":
             raise InvalidArgumentError(f"solver {solver!r} covers the stability condition "
