@@ -29,11 +29,19 @@ the two traces is not convex; :func:`certify_bnb` refuses such problems.)
 **The cost's lower bound on a box** (a centred form with an interval Hessian): by
 Taylor's theorem with the integral remainder,
 ``J(c + delta) = J(c) + grad J(c)'delta + int_0^1 (1-s) delta'H(c + s delta)delta ds``;
-if every Hessian H over the box lies in the interval matrix ``[H_lo, H_hi]``, then
-``delta'H delta >= sum_j min(0, H_lo,jj) h_j^2 - sum_{j != k} max|H_jk| h_j h_k``, so
+if every Hessian H over the box lies in the interval matrix ``H(c) +- H_rad``
+(entrywise), then ``delta'H delta`` is at least each of
 
-    J(c + delta) >= J(c) + grad J(c)'delta - R(box),
-    R = 1/2 [sum_{j != k} max|H_jk| h_j h_k - sum_j min(0, H_lo,jj) h_j^2] >= 0.
+* ``sum_j min(0, H_lo,jj) h_j^2 - sum_{j != k} max|H_jk| h_j h_k`` (every entry at its
+  worst, a positive diagonal dropped), and
+* ``n min(0, lambda_min(D H(c) D)) - sum_jk H_rad,jk h_j h_k`` with ``D = diag(h)``
+  (``delta = D z``, ``|z_j| <= 1``, so ``z'(DH(c)D)z >= lambda_min |z|^2 >= n
+  min(0, lambda_min)``): the centre's Hessian kept whole, which is third order in h where
+  H(c) is positive semidefinite;
+
+so with R = 1/2 (the smaller of their negatives) >= 0,
+
+    J(c + delta) >= J(c) + grad J(c)'delta - R(box).
 
 The bound of the box is ``J(c) - R + min {grad J(c)'delta : a'delta <= b, |delta| <= h}``,
 the minimum of a linear function over the box cut by the half-space (a linear program in n
@@ -63,18 +71,24 @@ so the half-space contains the exact one. The linear program's value is lowered 
 multiplied by ``1 - LOWER_MARGIN`` (1e-9, as SCIP's in :mod:`.global_opt`); the constants
 (``g, G, ...``) are those :func:`evaluate_designs` uses.
 
+**A zeroth-order pre-filter** (:func:`capped_cost_bound`): interval arithmetic along the
+recursion with the states cut to what ``J <= T`` allows (T the incumbent below); a box
+whose intervals leave the caps holds no point cheaper than T. The larger of this, the
+centred form above, J's own interval and the first-order form ``J(c) - sum_j h_j
+max|dJ/dK_j|`` (interval gradient over the box) is the box's bound.
+
 **The branch and bound** (:func:`branch_and_bound`): best-first in batches (the open boxes
-of least bound are split in two along the side whose share of R is largest, all children
-evaluated in one array program). A box is discarded when its half-space misses it (no
-feasible gain) or its bound is at least the threshold T, the least J found so far at a
-box centre that meets P1c (or at the warm start); a box whose bound is within the target
-gap below T is closed. Whatever T is (even a point that only seems feasible in floating
-point), ``min(T, bounds of the open and closed boxes) <= V(eps)``: every box not kept has
-a bound >= T, and the bound of a box is below J at every feasible point of it. The
-incumbent is improved by a local solve (SLSQP) from the best centre. The upper end is
-never the solver's word: :func:`certify_bnb` moves the incumbent to the verified split and
-re-evaluates it with :func:`~.global_opt.verify_design` like every other certificate.
-"""
+of least bound are split in two along the side with the largest ``h_j (|dJ/dK_j| + 1/2
+sum_k max|H_jk| h_k)``, all children evaluated in one array program). A box is discarded
+when its half-space misses it (no feasible gain) or its bound is at least the threshold T,
+the least J found so far at a box centre that meets P1c (or at the warm start); a box
+whose bound is within the target gap below T is closed. Whatever T is (even a point that
+only seems feasible in floating point), ``min(T, bounds of the open and closed boxes) <=
+V(eps)``: every box not kept has a bound >= T, and the bound of a box is below J at every
+feasible point of it. The incumbent is improved by a local solve (SLSQP) from the best
+centre. The upper end is never the solver's word: :func:`certify_bnb` moves the incumbent
+to the verified split and re-evaluates it with :func:`~.global_opt.verify_design` like
+every other certificate."""
 
 from __future__ import annotations
 
@@ -286,7 +300,7 @@ def capped_cost_bound(gp: GainProblem, c: np.ndarray, h: np.ndarray, cap: float)
     intersection, or ``L > cap``, leaves no such point in the box). A stage's lower bound is
     ``lambda_min(W) min |x|^2`` over its interval (and ``R min u^2``). Intervals are widened
     by ``PAD`` of their magnitude at every step (rounding)."""
-    p, n = c.shape
+    p = c.shape[0]
     kl, kh = (c - h).T, (c + h).T
     xl = np.repeat(gp.x0[:, None], p, axis=1)
     xh = xl.copy()
@@ -376,7 +390,8 @@ class BoxBounds:
     """Bounds of a batch of boxes: ``lower`` (P, ) a lower bound of J over the box's
     points that meet P1c (+inf: none does), ``centre_cost`` J at the centre, ``centre_ok``
     whether the centre meets P1c (by its computed rate), ``remainder`` R and ``share``
-    (P, n) each side's part of R (where to split)."""
+    (P, n) each side's part of the first- and second-order terms, ``h_j (|dJ/dK_j| +
+    1/2 sum_k max|H_jk| h_k)`` (the side to split is the largest)."""
 
     lower: np.ndarray
     centre_cost: np.ndarray
@@ -397,19 +412,14 @@ def box_bounds(gp: GainProblem, c: np.ndarray, h: np.ndarray) -> BoxBounds:
     off = hmax * h[:, :, None] * h[:, None, :]
     diag = np.einsum("pjj->pj", off)
     hlo = np.einsum("pjj->pj", hm - hr)
-    share = 0.5 * (off.sum(axis=2) - diag) - 0.5 * np.minimum(hlo, 0.0) * h * h
-    rem = share.sum(axis=1)
-    # the centre's Hessian kept whole: delta'H delta >= delta'H(c)delta - sum rad h h, and
-    # with delta = D z (D = diag h, |z_j| <= 1) delta'H(c)delta >= n min(0, lambda_min(DH(c)D))
+    # R1: every entry by its largest magnitude (a positive diagonal dropped)
+    rem1 = 0.5 * (off.sum(axis=(1, 2)) - diag.sum(axis=1)) \
+        - 0.5 * np.sum(np.minimum(hlo, 0.0) * h * h, axis=1)
+    # R2: the centre's Hessian kept whole (module docstring)
     dhd = hm * h[:, :, None] * h[:, None, :]
-    ev, vec = np.linalg.eigh(dhd)
-    neg = np.minimum(ev[:, 0], 0.0) - PAD * np.abs(dhd).sum(axis=(1, 2))
-    rad = hr * h[:, :, None] * h[:, None, :]
-    share2 = 0.5 * rad.sum(axis=2) - 0.5 * n * neg[:, None] * vec[:, :, 0] ** 2
-    rem2 = 0.5 * rad.sum(axis=(1, 2)) - 0.5 * n * neg
-    use2 = rem2 < rem
-    rem = np.where(use2, rem2, rem)
-    share = np.where(use2[:, None], share2, share)
+    neg = np.minimum(np.linalg.eigvalsh(dhd)[:, 0], 0.0) - PAD * np.abs(dhd).sum(axis=(1, 2))
+    rem2 = 0.5 * np.sum(hr * h[:, :, None] * h[:, None, :], axis=(1, 2)) - 0.5 * n * neg
+    rem = np.minimum(rem1, rem2)
     rate, a, rscale = rate_and_gradient(gp, c)
     # rounding: the half-space is widened so that it contains the exact one
     ascale = PAD * (np.abs(a) + np.abs(a).max(axis=1, keepdims=True))
@@ -424,7 +434,9 @@ def box_bounds(gp: GainProblem, c: np.ndarray, h: np.ndarray) -> BoxBounds:
     lower = np.maximum(lower, np.maximum(np.maximum(j_int, first), 0.0))
     lower = np.where(np.isfinite(lp), lower, np.inf)
     ok = rate <= gp.rho
-    return BoxBounds(lower, jm, ok, rem, share)
+    # where to split: each side's part of the first- and second-order terms
+    split = h * (np.abs(gm) + 0.5 * np.sum(hmax * h[:, None, :], axis=2))
+    return BoxBounds(lower, jm, ok, rem, split)
 
 
 # ---------------------------------------------------------------- point values, local solve
