@@ -82,6 +82,13 @@ SOURCES: tuple[str, ...] = (DIRECT, PROPAGATED, ANALYTIC)
 _FLOOR_MARGIN = 1e-12
 #: solver="auto": Gurobi's limit before SCIP takes over [work units, about 1-3 CPU s each]
 AUTO_FIRST_S = 0.3
+#: solver="auto": the package's own branch and bound (bounds.poly_bnb) runs first, with this
+#: CPU-time limit [s], at points whose search cube (the gain box within P1c's ball) has a
+#: half width of at most AUTO_BNB_MAX_CUBE: there it closes 1e-3 in 0.1-0.4 CPU s where
+#: SCIP takes 0.3-1; on larger cubes (high loss, rho near 1) it does not close within
+#: seconds and SCIP is ahead (benchmarks/README.md)
+AUTO_BNB_S = 1.0
+AUTO_BNB_MAX_CUBE = 1.0
 
 
 @dataclass(frozen=True)
@@ -274,7 +281,9 @@ def certify_grid(problem: P1Problem, *, gap: float = 1e-3, time_limit_s: float =
     lower_bounds : None or one valid lower bound on J* per instance (NaN: none), e.g. the
         sweep's convex or gain-branch bound.
     solver : passed to :func:`~.global_opt.certify_p1` (``"scip"``, ``"gurobi"``,
-        ``"both"``), or ``"auto"`` (:func:`_certify_point`: Gurobi first where installed).
+        ``"both"``, ``"bnb"``), or ``"auto"`` (:func:`_certify_point`: the package's branch
+        and bound first where its search cube is small, then Gurobi where installed, then
+        SCIP).
     propagate : False certifies every point directly (the reference the tests and the
         benchmark compare with); the least loss is still shared.
     progress : None or a callable ``f(done_points)`` called after each line.
@@ -415,13 +424,48 @@ def gurobi_available() -> bool:
     return True
 
 
+def _bnb_first(prob, i, loss) -> bool:
+    """Whether ``"auto"`` runs :mod:`.poly_bnb` first at local point i: a problem it covers
+    whose search cube has a half width <= :data:`AUTO_BNB_MAX_CUBE`."""
+    from .poly_bnb import applicable, gain_problem
+
+    one = prob.instance(i)
+    return not applicable(one) and gain_problem(one, loss.eps_lower).box <= AUTO_BNB_MAX_CUBE
+
+
 def _certify_point(prob, i, gap, time_limit_s, warm, loss, solver):
-    """One certificate at local point i. ``"auto"``: Gurobi with a work limit of
-    :data:`AUTO_FIRST_S` (at most ``time_limit_s``) where gurobipy is installed, then,
-    if that did not reach the gap, SCIP with ``time_limit_s``, warm-started from Gurobi's
-    verified design; the two brackets are combined by :func:`~.global_gurobi.combine`
-    (each end valid on its own; brackets that do not overlap are an error). Without
-    gurobipy ``"auto"`` is SCIP."""
+    """One certificate at local point i. ``"auto"``: first, where :func:`_bnb_first`, the
+    package's branch and bound (``solver="bnb"``) with a CPU limit of :data:`AUTO_BNB_S`
+    (at most ``time_limit_s``); if that did not settle the point, Gurobi with a work limit
+    of :data:`AUTO_FIRST_S` where gurobipy is installed, then, if that did not reach the
+    gap, SCIP with ``time_limit_s``, each warm-started from the verified design before it;
+    the brackets are combined by :func:`~.global_gurobi.combine` (each end valid on its own;
+    brackets that do not overlap are an error). Without gurobipy and where the branch and
+    bound does not run first, ``"auto"`` is SCIP."""
+    kw = {"gap": gap, "instance": i, "cross_check": False, "loss": loss}
+    if solver == "auto" and _bnb_first(prob, i, loss):
+        from dataclasses import replace
+
+        from .global_gurobi import _summary, combine
+
+        t0 = time.perf_counter()
+        first = certify_p1(prob, time_limit_s=min(AUTO_BNB_S, time_limit_s), warm_start=warm,
+                           solver="bnb", **kw)
+        if first.status in (OPTIMAL, INFEASIBLE):
+            return first
+        if first.verified:
+            warm = SimpleNamespace(gain=first.gain, packet_loss=first.packet_loss)
+        second = _certify_external(prob, i, gap, time_limit_s, warm, loss, solver)
+        if first.status == ERROR:
+            return second
+        both = combine(second, first, time.perf_counter() - t0)
+        return replace(both, checks={"solvers": _summary(second), "bnb": _summary(first)})
+    return _certify_external(prob, i, gap, time_limit_s, warm, loss, solver)
+
+
+def _certify_external(prob, i, gap, time_limit_s, warm, loss, solver):
+    """:func:`_certify_point` without the branch and bound first: ``"auto"`` is Gurobi
+    first where installed, then SCIP."""
     kw = {"gap": gap, "instance": i, "cross_check": False, "loss": loss}
     if solver == "auto" and prob.stability != "theorem4":  # Gurobi's model is P1's only
         solver = "scip"

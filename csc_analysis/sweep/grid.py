@@ -20,7 +20,7 @@ TOML layout::
     certify = false              # SCIP's certified bracket on J* (bounds.global_opt)
     certify_gap = 1e-3           # relative gap at which a point's branch and bound stops
     certify_time_limit_s = 5.0   # branch-and-bound time limit per certificate [s]
-    certify_solver = "scip"      # "scip", "gurobi", "both" (cross-checked) or "auto"
+    certify_solver = "scip"      # "scip", "gurobi", "both" (cross-checked), "bnb" or "auto"
     gain_branch_nodes = 0        # > 0: tighten the lower bound by the McCormick relaxation
                                  # branched on K (bounds.gain_branch), at most this many boxes
     gain_branch_gap = 0.1        # ... stopping once (J - bound)/J <= this
@@ -65,9 +65,10 @@ from ..validation import (
 
 Design = Literal["de", "lq_split"]
 _CERTIFY_FIELDS = ("certify", "certify_gap", "certify_time_limit_s", "certify_solver")
-#: solvers of the certificate (bounds.grid_certify): "auto" is Gurobi first (a short
-#: limit) then SCIP where gurobipy is installed, SCIP alone otherwise
-CERTIFY_SOLVERS: tuple[str, ...] = ("scip", "gurobi", "both", "auto")
+#: solvers of the certificate (bounds.grid_certify): "bnb" the package's own branch and
+#: bound (bounds.poly_bnb); "auto" is that first where its search cube is small, then
+#: Gurobi first (a short limit) then SCIP where gurobipy is installed, SCIP otherwise
+CERTIFY_SOLVERS: tuple[str, ...] = ("scip", "gurobi", "both", "bnb", "auto")
 _GAIN_BRANCH_FIELDS = ("gain_branch_nodes", "gain_branch_gap")
 DESIGNS: tuple[str, ...] = ("de", "lq_split")
 #: the largest axis and the largest grid accepted (checked before anything is allocated:

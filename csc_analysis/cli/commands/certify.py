@@ -40,9 +40,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_operating_point_arguments(p)
     add_certify_arguments(p)
     p.add_argument("--seed", type=int, default=0, help="seed of the DE warm start (default 0)")
-    p.add_argument("--solver", default="scip", choices=("scip", "gurobi", "both"),
+    p.add_argument("--solver", default="scip", choices=("scip", "gurobi", "both", "bnb"),
                    help="the global solver (default scip; gurobi needs gurobipy; both: "
-                   "the two brackets must overlap, else status error)")
+                   "the two brackets must overlap, else status error; bnb: the package's "
+                   "own branch and bound on the gain, no external solver, one input and "
+                   "--stability theorem4 only, its time limit in CPU seconds)")
     add_variant_argument(p)
 
 

@@ -57,9 +57,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--certify", action="store_true", help="add the certified bracket on J* "
                    "at every point (certified_lower_bound, ...; bounds.grid_certify: "
                    "propagated along rho, the global solver where that is not enough)")
-    p.add_argument("--solver", default=None, choices=("scip", "gurobi", "both", "auto"),
-                   help="the certificate's solver (default scip; both: cross-checked; auto: "
-                   "Gurobi first where installed)")
+    p.add_argument("--solver", default=None, choices=("scip", "gurobi", "both", "bnb", "auto"),
+                   help="the certificate's solver (default scip; both: cross-checked; bnb: "
+                   "the package's own branch and bound on K, one input, no external solver; "
+                   "auto: bnb first where its search cube is small, then Gurobi where "
+                   "installed, then SCIP)")
     p.add_argument("--certify-gap", type=float, default=None, metavar="G",
                    help="relative gap of each point's certificate, in (0, 1) (default 1e-3)")
     p.add_argument("--certify-time-limit", type=float, default=None, metavar="S",
