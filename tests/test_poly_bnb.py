@@ -172,7 +172,8 @@ def test_infeasible_just_below_the_least_rate(table2_problem):
     least = float(res.fun)
     below = pb.branch_and_bound(replace(gp, rho=least - 1e-4), gap=1e-3, time_limit_s=5)
     assert below.status == pb.INFEASIBLE and np.isinf(below.lower)
-    above = pb.branch_and_bound(replace(gp, rho=least + 1e-5), gap=1e-3, time_limit_s=5)
+    above = pb.branch_and_bound(replace(gp, rho=least + 1e-5), gap=1e-3, time_limit_s=5,
+                                starts=[res.x])
     assert above.status == pb.OPTIMAL and above.lower <= above.upper < np.inf
     # and through certify_p1: below the gain-independent floor, certified infeasible
     low = P1Problem.from_scenario(scenario({"control.rho": 0.99}))
