@@ -19,6 +19,13 @@ Modes (``python benchmarks/bench_grid_certify.py MODE``):
            cluster); prints the wall time, the counts by status and source, and the
            distribution of the per-point certificate time.
 ``solvers`` SCIP, Gurobi and both on the same points (``--points``), one run.
+``bnb``    the package's own branch and bound (``solver="bnb"``, bounds/poly_bnb.py) against
+           SCIP on the same points (``--points``; default: 12 points of the default grid,
+           easy and hard), one run, the same DE warm start and shared least loss for both:
+           CPU seconds of each certificate (``time.process_time``), brackets, and whether
+           they overlap (``max lower <= min upper``). SCIP runs on its CPU clock here
+           (``timing/clocktype = 1``, set on the model by this script only), so that both
+           limits are CPU time on a loaded machine.
 """
 
 from __future__ import annotations
@@ -149,15 +156,64 @@ def solvers(points: list[str], limit: float) -> None:
     print(f"load average {os.getloadavg()}")
 
 
+BNB_POINTS = ["0.999,0.1,6", "0.995,0.1,4", "0.998871,0.1,4", "0.99887116,0.093684,5",
+              "0.99816702,0.08,6", "0.99930481,0.091579,7", "0.9995,0.08,4",
+              "0.9999,0.07,8", "0.999114,0.06,6", "0.99816702,0.066316,5",
+              "0.99766428,0.062105,4", "0.99930481,0.068421,8"]
+
+
+def bnb(points: list[str], limit: float) -> None:
+    """``solver="bnb"`` against SCIP on the same points (module docstring)."""
+    import numpy as np
+
+    from csc_analysis.bounds import global_opt as go
+    from csc_analysis.bounds.loss_reduction import reachable_loss
+    from csc_analysis.bounds.poly_bnb import gain_problem
+    from csc_analysis.optimize import solve_p1
+
+    build = go.build_model
+
+    def cpu_clock_model(*args, **kw):  # SCIP's limit in CPU seconds, as the bnb's
+        sm = build(*args, **kw)
+        sm.model.setParam("timing/clocktype", 1)
+        return sm
+
+    go.build_model = cpu_clock_model
+    tot = {"bnb": 0.0, "scip": 0.0}
+    for p in points:
+        rho, d, r = p.split(",")
+        sc = table2().with_overrides({"control.rho": float(rho), "network.d_max_s": float(d),
+                                      "sensing.bits": int(r)})
+        prob = P1Problem.from_scenario(sc)
+        loss = reachable_loss(prob)
+        de = solve_p1(prob, settings=sc.de, seed=0)
+        cube = gain_problem(prob, loss.eps_lower).box
+        out = {}
+        for s in ("bnb", "scip"):
+            c0 = time.process_time()
+            res = certify_p1(prob, gap=GAP, time_limit_s=limit, cross_check=False, loss=loss,
+                             warm_start=de if de.feasible else None, solver=s)
+            cpu = time.process_time() - c0
+            tot[s] += cpu
+            out[s] = res
+            print(f"({p}) cube {cube:6.3f} {s:<5} {res.status:<10} {cpu:6.2f} CPU s  gap "
+                  f"{res.gap:.2e}  [{res.lower:.10g}, {res.upper:.10g}]  nodes {res.nodes}",
+                  flush=True)
+        a, b = out["bnb"], out["scip"]
+        overlap = bool(max(a.lower, b.lower) <= min(a.upper, b.upper) * (1 + 1e-9)
+                       or (np.isinf(a.lower) and np.isinf(b.lower)))
+        print(f"   brackets overlap: {overlap}", flush=True)
+    print(f"total CPU s: bnb {tot['bnb']:.1f}, scip {tot['scip']:.1f}; load "
+          f"{os.getloadavg()}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("mode", choices=("lines", "sample", "grid", "solvers"))
+    p.add_argument("mode", choices=("lines", "sample", "grid", "solvers", "bnb"))
     p.add_argument("--sample", type=int, default=10, help="sample: how many lines")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--lines", nargs="*", default=["0.1,4", "0.1,6", "0.08,6", "0.06,8"])
-    p.add_argument("--points", nargs="*", default=["0.998871,0.1,4", "0.999,0.1,6",
-                                                    "0.9995,0.08,4", "0.9999,0.07,8",
-                                                    "0.999114,0.06,6", "0.995,0.1,4"])
+    p.add_argument("--points", nargs="*", default=None)
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--time-limit", type=float, default=LIMIT)
     p.add_argument("--solver", default="scip")
@@ -170,8 +226,11 @@ def main() -> None:
         sample(a.sample, a.seed, a.time_limit, a.solver)
     elif a.mode == "grid":
         grid(a.workers, a.fast, a.time_limit, a.solver)
+    elif a.mode == "bnb":
+        bnb(a.points or BNB_POINTS, a.time_limit)
     else:
-        solvers(a.points, a.time_limit)
+        solvers(a.points or ["0.998871,0.1,4", "0.999,0.1,6", "0.9995,0.08,4",
+                             "0.9999,0.07,8", "0.999114,0.06,6", "0.995,0.1,4"], a.time_limit)
 
 
 if __name__ == "__main__":
