@@ -19,6 +19,9 @@ Modes (``python benchmarks/bench_grid_certify.py MODE``):
            cluster); prints the wall time, the counts by status and source, and the
            distribution of the per-point certificate time.
 ``solvers`` SCIP, Gurobi and both on the same points (``--points``), one run.
+``auto``   lines of rho (``--lines``) by the grid machinery with SCIP alone and with
+           ``auto`` (the branch and bound first where it applies), SCIP on its CPU clock:
+           CPU seconds, counts, the gaps of limit-stopped points.
 ``bnb``    the package's own branch and bound (``solver="bnb"``, bounds/poly_bnb.py) against
            SCIP on the same points (``--points``; default: 12 points of the default grid,
            easy and hard), one run, the same DE warm start and shared least loss for both:
@@ -156,6 +159,46 @@ def solvers(points: list[str], limit: float) -> None:
     print(f"load average {os.getloadavg()}")
 
 
+def _scip_cpu_clock() -> None:
+    """SCIP's limits in CPU seconds from here on (``timing/clocktype = 1`` on every model
+    certify_p1 builds; this script only), as the branch and bound's."""
+    from csc_analysis.bounds import global_opt as go
+
+    build = go.build_model
+
+    def cpu_clock_model(*args, **kw):
+        sm = build(*args, **kw)
+        sm.model.setParam("timing/clocktype", 1)
+        return sm
+
+    go.build_model = cpu_clock_model
+
+
+def auto(spec: list[str], limit: float) -> None:
+    """Lines of rho certified by the grid machinery with SCIP alone and with ``auto``
+    (the branch and bound first where P1c's ball lies inside the gain box, then Gurobi
+    where installed, then SCIP), SCIP on its CPU clock; CPU seconds and counts."""
+    _scip_cpu_clock()
+    tot = {"scip": [0.0, 0], "auto": [0.0, 0]}
+    for item in spec:
+        d, r = item.split(",")
+        prob, de = _line(float(d), int(r))
+        des = [Design(x.gain, x.w_u, x.w_d, "DE") if x.feasible else None for x in de]
+        for s in ("scip", "auto"):
+            c0 = time.process_time()
+            g = certify_grid(prob, gap=GAP, time_limit_s=limit, designs=des, solver=s)
+            cpu = time.process_time() - c0
+            n_ok = g.stats["counts"]["optimal"] + g.stats["counts"]["infeasible"]
+            tot[s][0] += cpu
+            tot[s][1] += n_ok
+            wide = [f"{p.gap:.1e}" for p in g.points if p.status == "time_limit"]
+            print(f"D={d} r={r} {s:<5} {cpu:7.1f} CPU s  certificates {g.direct:2d}  "
+                  f"{g.stats['counts']}  limit-stopped gaps {wide}", flush=True)
+    for s, (sec, n_ok) in tot.items():
+        print(f"total {s:<5} {sec:7.1f} CPU s  settled {n_ok}  {n_ok / sec:.2f} per CPU s")
+    print(f"load average {os.getloadavg()}")
+
+
 BNB_POINTS = ["0.999,0.1,6", "0.995,0.1,4", "0.998871,0.1,4", "0.99887116,0.093684,5",
               "0.99816702,0.08,6", "0.99930481,0.091579,7", "0.9995,0.08,4",
               "0.9999,0.07,8", "0.999114,0.06,6", "0.99816702,0.066316,5",
@@ -166,19 +209,11 @@ def bnb(points: list[str], limit: float) -> None:
     """``solver="bnb"`` against SCIP on the same points (module docstring)."""
     import numpy as np
 
-    from csc_analysis.bounds import global_opt as go
     from csc_analysis.bounds.loss_reduction import reachable_loss
     from csc_analysis.bounds.poly_bnb import gain_problem
     from csc_analysis.optimize import solve_p1
 
-    build = go.build_model
-
-    def cpu_clock_model(*args, **kw):  # SCIP's limit in CPU seconds, as the bnb's
-        sm = build(*args, **kw)
-        sm.model.setParam("timing/clocktype", 1)
-        return sm
-
-    go.build_model = cpu_clock_model
+    _scip_cpu_clock()
     tot = {"bnb": 0.0, "scip": 0.0}
     for p in points:
         rho, d, r = p.split(",")
@@ -209,7 +244,7 @@ def bnb(points: list[str], limit: float) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("mode", choices=("lines", "sample", "grid", "solvers", "bnb"))
+    p.add_argument("mode", choices=("lines", "sample", "grid", "solvers", "bnb", "auto"))
     p.add_argument("--sample", type=int, default=10, help="sample: how many lines")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--lines", nargs="*", default=["0.1,4", "0.1,6", "0.08,6", "0.06,8"])
@@ -226,6 +261,8 @@ def main() -> None:
         sample(a.sample, a.seed, a.time_limit, a.solver)
     elif a.mode == "grid":
         grid(a.workers, a.fast, a.time_limit, a.solver)
+    elif a.mode == "auto":
+        auto(a.lines, a.time_limit)
     elif a.mode == "bnb":
         bnb(a.points or BNB_POINTS, a.time_limit)
     else:

@@ -83,12 +83,11 @@ _FLOOR_MARGIN = 1e-12
 #: solver="auto": Gurobi's limit before SCIP takes over [work units, about 1-3 CPU s each]
 AUTO_FIRST_S = 0.3
 #: solver="auto": the package's own branch and bound (bounds.poly_bnb) runs first, with this
-#: CPU-time limit [s], at points whose search cube (the gain box within P1c's ball) has a
-#: half width of at most AUTO_BNB_MAX_CUBE: there it closes 1e-3 in 0.1-0.4 CPU s where
-#: SCIP takes 0.3-1; on larger cubes (high loss, rho near 1) it does not close within
-#: seconds and SCIP is ahead (benchmarks/README.md)
-AUTO_BNB_S = 1.0
-AUTO_BNB_MAX_CUBE = 1.0
+#: CPU-time limit [s], at points where P1c's ball on K lies inside the gain box (the search
+#: cube is smaller than the gain box): there it closed 1e-3 in 0.1-2.2 CPU s at 8 of 9
+#: sample points, 2-70x faster than SCIP; where the gain box itself bounds the search (high
+#: loss, rho near 1) it stalled at 2 of 3 points and SCIP took 2 s (benchmarks/README.md)
+AUTO_BNB_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -426,22 +425,24 @@ def gurobi_available() -> bool:
 
 def _bnb_first(prob, i, loss) -> bool:
     """Whether ``"auto"`` runs :mod:`.poly_bnb` first at local point i: a problem it covers
-    whose search cube has a half width <= :data:`AUTO_BNB_MAX_CUBE`."""
+    whose search cube (the gain box within P1c's ball) is smaller than the gain box."""
     from .poly_bnb import applicable, gain_problem
 
     one = prob.instance(i)
-    return not applicable(one) and gain_problem(one, loss.eps_lower).box <= AUTO_BNB_MAX_CUBE
+    if applicable(one):
+        return False
+    return gain_problem(one, loss.eps_lower).box < float(one.gain_bound) * (1 - 1e-9)
 
 
 def _certify_point(prob, i, gap, time_limit_s, warm, loss, solver):
     """One certificate at local point i. ``"auto"``: first, where :func:`_bnb_first`, the
-    package's branch and bound (``solver="bnb"``) with a CPU limit of :data:`AUTO_BNB_S`
-    (at most ``time_limit_s``); if that did not settle the point, Gurobi with a work limit
-    of :data:`AUTO_FIRST_S` where gurobipy is installed, then, if that did not reach the
-    gap, SCIP with ``time_limit_s``, each warm-started from the verified design before it;
-    the brackets are combined by :func:`~.global_gurobi.combine` (each end valid on its own;
-    brackets that do not overlap are an error). Without gurobipy and where the branch and
-    bound does not run first, ``"auto"`` is SCIP."""
+    package's branch and bound (``solver="bnb"``) with a CPU limit of :data:`AUTO_BNB_S`; if
+    that did not settle the point, Gurobi with a work limit of :data:`AUTO_FIRST_S` where
+    gurobipy is installed, then, if that did not reach the gap, SCIP with ``time_limit_s``,
+    each warm-started from the verified design before it; the brackets are combined by
+    :func:`~.global_gurobi.combine` (each end valid on its own; brackets that do not overlap
+    are an error). Without gurobipy and where the branch and bound does not run first,
+    ``"auto"`` is SCIP."""
     kw = {"gap": gap, "instance": i, "cross_check": False, "loss": loss}
     if solver == "auto" and _bnb_first(prob, i, loss):
         from dataclasses import replace
@@ -449,8 +450,8 @@ def _certify_point(prob, i, gap, time_limit_s, warm, loss, solver):
         from .global_gurobi import _summary, combine
 
         t0 = time.perf_counter()
-        first = certify_p1(prob, time_limit_s=min(AUTO_BNB_S, time_limit_s), warm_start=warm,
-                           solver="bnb", **kw)
+        first = certify_p1(prob, time_limit_s=AUTO_BNB_S, warm_start=warm, solver="bnb",
+                           **kw)
         if first.status in (OPTIMAL, INFEASIBLE):
             return first
         if first.verified:
