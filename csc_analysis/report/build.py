@@ -137,7 +137,8 @@ GAIN_BRANCH_FAST = 4
 
 
 #: the certified main grid (CERTIFY_WHOLE_GRID): gap, limit per certificate [s; SCIP's,
-#: after at most 0.3 of Gurobi's work units with "auto"], solver. 2 s, not 5 s: at the hard
+#: after at most 2 CPU s of the package's branch and bound where P1c's ball lies inside the
+#: gain box and 0.3 of Gurobi's work units with "auto"], solver. 2 s, not 5 s: at the hard
 #: points (high loss, r >= 6) the extra 3 s rarely close the gap, and 2,000 points must fit
 #: the report's 10 minutes (benchmarks/README.md)
 CERTIFY_GAP = 1e-3
@@ -148,7 +149,8 @@ CERTIFY_SOLVER = "auto"
 def main_options(fast: bool, certify: bool) -> dict:
     """The main sweep's ``[sweep]`` options: DE, the tighter lower bound (gain branch), and
     with ``certify`` the certified bracket at every point (bounds.grid_certify; the solver
-    ``auto``: Gurobi first where gurobipy is installed, SCIP alone otherwise)."""
+    ``auto``: the package's branch and bound first where it applies, then Gurobi where
+    gurobipy is installed, then SCIP)."""
     opts = {"name": "report-main", "chunk_size": 32,
             "gain_branch_nodes": GAIN_BRANCH_FAST if fast else GAIN_BRANCH_FULL}
     if certify:
