@@ -83,11 +83,14 @@ _FLOOR_MARGIN = 1e-12
 #: solver="auto": Gurobi's limit before SCIP takes over [work units, about 1-3 CPU s each]
 AUTO_FIRST_S = 0.3
 #: solver="auto": the package's own branch and bound (bounds.poly_bnb) runs first, with this
-#: CPU-time limit [s], at points where P1c's ball on K lies inside the gain box (the search
-#: cube is smaller than the gain box): there it closed 1e-3 in 0.1-2.2 CPU s at 8 of 9
-#: sample points, 2-70x faster than SCIP; where the gain box itself bounds the search (high
-#: loss, rho near 1) it stalled at 2 of 3 points and SCIP took 2 s (benchmarks/README.md)
+#: CPU-time limit [s], at points whose search cube (the gain box within the ball P1c implies)
+#: has a half width of at most AUTO_BNB_MAX_CUBE: there it closed 1e-3 in 0.1-0.3 CPU s at
+#: every sample point, 2-70x faster than SCIP; on larger cubes it closes some points in 1-9 s
+#: where SCIP stops above the gap, but stalls at others (on the line D_c,max = 0.08 s, r = 6:
+#: 2 of 11 within 2 s, 40 % more CPU than SCIP alone), and where the gain box itself bounds
+#: the search it stalls at most (benchmarks/README.md)
 AUTO_BNB_S = 2.0
+AUTO_BNB_MAX_CUBE = 3.0
 
 
 @dataclass(frozen=True)
@@ -425,13 +428,12 @@ def gurobi_available() -> bool:
 
 def _bnb_first(prob, i, loss) -> bool:
     """Whether ``"auto"`` runs :mod:`.poly_bnb` first at local point i: a problem it covers
-    whose search cube (the gain box within P1c's ball) is smaller than the gain box."""
+    whose search cube (the gain box within P1c's ball) has a half width of at most
+    :data:`AUTO_BNB_MAX_CUBE`."""
     from .poly_bnb import applicable, gain_problem
 
     one = prob.instance(i)
-    if applicable(one):
-        return False
-    return gain_problem(one, loss.eps_lower).box < float(one.gain_bound) * (1 - 1e-9)
+    return not applicable(one) and gain_problem(one, loss.eps_lower).box <= AUTO_BNB_MAX_CUBE
 
 
 def _certify_point(prob, i, gap, time_limit_s, warm, loss, solver):
