@@ -12,11 +12,14 @@ References, none of them this module's arithmetic:
   gain-independent floor does not settle it there).
 
 Mutations tried (by hand, reverted): halving the remainder R in ``box_bounds`` (``rem =
-0.5 * np.minimum(rem1, rem2)``) is caught by ``test_box_bound_below_sampled_minimum``
-(a box near the optimum then has its bound above the sampled minimum); dropping the
-Hessian radius from R2 likewise; dropping the half-space test (boxes never infeasible) is
-caught by ``test_infeasible_just_below_the_least_rate`` (status time/box limit instead of
-infeasible).
+0.5 * np.minimum(rem1, rem2)``) is caught by ``test_box_bound_below_sampled_minimum`` (a
+box near the optimum then has its bound above the sampled minimum); dropping the test that
+the half-space misses the box (no box is ever infeasible) is caught by six tests (the
+infeasible instance, the closed form, the catalogue). Not caught: dropping the Hessian's
+radius from the second remainder form R2 -- on every box sampled (around Table II's optimum,
+at random in its cube, and around the optimum of the hard point (0.999114, 0.06 s, 6)) J is
+convex, and the tangent plane of a convex J is itself a valid lower bound there, so no
+sampled point can expose it.
 """
 
 from __future__ import annotations
