@@ -302,6 +302,12 @@ def certify_grid(problem: P1Problem, *, gap: float = 1e-3, time_limit_s: float =
     if hints.size != i_n:
         raise InvalidArgumentError(f"lower_bounds must have one entry per instance ({i_n}), "
                                    f"got {hints.size}")
+    if solver == "bnb":  # before any work: the branch and bound covers one input, P1c
+        from .poly_bnb import applicable
+
+        why = applicable(problem)
+        if why:
+            raise InvalidArgumentError(f"solver 'bnb': {why}; use solver 'scip' or 'auto'")
     t0 = time.perf_counter()
     lines = rho_lines(problem) if propagate else [np.array([i]) for i in range(i_n)]
     out: list[PointCertificate | None] = [None] * i_n
