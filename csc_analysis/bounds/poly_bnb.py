@@ -24,7 +24,8 @@ rate at c (the gradient of the branch of the maximum that is active at c). On a 
 ``K = c + delta``, ``|delta_j| <= h_j``, every point meeting P1c meets the half-space
 ``a'delta <= b`` with ``b = rho - rate(c)``: the feasible part of the box lies in it, and
 the box holds no feasible gain when ``b < -sum_j |a_j| h_j``. (For m > 1 the product of
-the two traces is not convex; :func:`certify_bnb` refuses such problems.)
+the two traces is not convex; :func:`certify_bnb` refuses such problems.) The search cube is
+the gain box cut to the ball that P1c implies (:func:`~.global_model.gain_radius`).
 
 **The cost's lower bound on a box** (a centred form with an interval Hessian): by
 Taylor's theorem with the integral remainder,
@@ -88,7 +89,14 @@ V(eps)``: every box not kept has a bound >= T, and the bound of a box is below J
 feasible point of it. The incumbent is improved by a local solve (SLSQP) from the best
 centre. The upper end is never the solver's word: :func:`certify_bnb` moves the incumbent
 to the verified split and re-evaluates it with :func:`~.global_opt.verify_design` like
-every other certificate."""
+every other certificate.
+
+**Where it pays** (``benchmarks/README.md``, issue 20): where the search cube is small (P1c's
+ball well inside the gain box: low loss, rho away from 1) it closes a gap of 1e-3 in 0.1-0.3
+CPU s, 2-5x less than SCIP, and on mid-sized cubes often in 1-9 s where SCIP stops above the
+gap; where the gain box itself bounds the search (high loss, rho near 1) the interval bounds
+of the degree-2N recursion stay loose on large boxes and it rarely closes within seconds.
+"""
 
 from __future__ import annotations
 
@@ -144,6 +152,13 @@ def gain_problem(prob: P1Problem, eps: float) -> GainProblem:
     """:class:`GainProblem` of instance 0 of ``prob`` at loss ``eps`` (m = 1)."""
     c = _Constants.build(prob)
     d = reduced_data(prob, eps)
+    negative = [v for v in (d.e0, d.alpha, d.beta, float(c.gram[0, 0]),
+                            float(c.gram_m[0, 0]), float(c.gram_b[0, 0]), d.keep) if v < 0]
+    if negative:  # the convexity of P1c (module docstring) needs every coefficient >= 0
+        from ..errors import InvalidArgumentError
+
+        raise InvalidArgumentError(f"Theorem 4's coefficients must be >= 0 for the branch "
+                                   f"and bound, got {negative}")
     box = min(float(prob.gain_bound), gain_radius(d))
     return GainProblem(
         a=np.asarray(prob.a_tilde, float), b=np.asarray(prob.b_tilde, float)[:, 0],
