@@ -19,8 +19,9 @@ Modes (``python benchmarks/bench_grid_certify.py MODE``):
            cluster); prints the wall time, the counts by status and source, and the
            distribution of the per-point certificate time.
 ``solvers`` SCIP, Gurobi and both on the same points (``--points``), one run.
-``auto``   lines of rho (``--lines``) by the grid machinery with SCIP alone and with
-           ``auto`` (the branch and bound first where it applies), SCIP on its CPU clock:
+``auto``   lines of rho (``--lines``) by the grid machinery with SCIP alone, with ``auto``
+           as it was (Gurobi first where installed, then SCIP) and with ``auto`` (the
+           branch and bound first where it applies), SCIP on its CPU clock:
            CPU seconds, counts, the gaps of limit-stopped points.
 ``bnb``    the package's own branch and bound (``solver="bnb"``, bounds/poly_bnb.py) against
            SCIP on the same points (``--points``; default: 12 points of the default grid,
@@ -178,24 +179,29 @@ def auto(spec: list[str], limit: float) -> None:
     """Lines of rho certified by the grid machinery with SCIP alone and with ``auto``
     (the branch and bound first where P1c's ball lies inside the gain box, then Gurobi
     where installed, then SCIP), SCIP on its CPU clock; CPU seconds and counts."""
+    from csc_analysis.bounds import grid_certify as gc
+
     _scip_cpu_clock()
-    tot = {"scip": [0.0, 0], "auto": [0.0, 0]}
+    cube = gc.AUTO_BNB_MAX_CUBE
+    tot = {"scip": [0.0, 0], "auto without bnb": [0.0, 0], "auto": [0.0, 0]}
     for item in spec:
         d, r = item.split(",")
         prob, de = _line(float(d), int(r))
         des = [Design(x.gain, x.w_u, x.w_d, "DE") if x.feasible else None for x in de]
-        for s in ("scip", "auto"):
+        for s in tot:
+            gc.AUTO_BNB_MAX_CUBE = -1.0 if s == "auto without bnb" else cube
             c0 = time.process_time()
-            g = certify_grid(prob, gap=GAP, time_limit_s=limit, designs=des, solver=s)
+            g = certify_grid(prob, gap=GAP, time_limit_s=limit, designs=des,
+                             solver=s.split()[0])
             cpu = time.process_time() - c0
             n_ok = g.stats["counts"]["optimal"] + g.stats["counts"]["infeasible"]
             tot[s][0] += cpu
             tot[s][1] += n_ok
             wide = [f"{p.gap:.1e}" for p in g.points if p.status == "time_limit"]
-            print(f"D={d} r={r} {s:<5} {cpu:7.1f} CPU s  certificates {g.direct:2d}  "
+            print(f"D={d} r={r} {s:<16} {cpu:7.1f} CPU s  certificates {g.direct:2d}  "
                   f"{g.stats['counts']}  limit-stopped gaps {wide}", flush=True)
     for s, (sec, n_ok) in tot.items():
-        print(f"total {s:<5} {sec:7.1f} CPU s  settled {n_ok}  {n_ok / sec:.2f} per CPU s")
+        print(f"total {s:<16} {sec:7.1f} CPU s  settled {n_ok}  {n_ok / sec:.2f} per CPU s")
     print(f"load average {os.getloadavg()}")
 
 
