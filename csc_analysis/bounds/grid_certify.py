@@ -82,11 +82,12 @@ SOURCES: tuple[str, ...] = (DIRECT, PROPAGATED, ANALYTIC)
 _FLOOR_MARGIN = 1e-12
 #: solver="auto": Gurobi's limit before SCIP takes over [work units, about 1-3 CPU s each]
 AUTO_FIRST_S = 0.3
-#: solver="auto": the package's own branch and bound (bounds.poly_bnb) runs first, with this
-#: CPU-time limit [s], at points whose search cube (the gain box within the ball P1c implies)
-#: has a half width of at most AUTO_BNB_MAX_CUBE: there it closed 1e-3 in 0.1-0.3 CPU s at
-#: every sample point, 2-70x faster than SCIP; on larger cubes it closes some points in 1-9 s
-#: where SCIP stops above the gap, but stalls at others (on the line D_c,max = 0.08 s, r = 6:
+#: solver="auto": the package's own branch and bound (bounds.poly_bnb) runs, after Gurobi
+#: where installed and before SCIP, with this CPU-time limit [s], at points whose search cube
+#: (the gain box within the ball P1c implies) has a half width of at most AUTO_BNB_MAX_CUBE:
+#: there it closed 1e-3 in 0.1-0.3 CPU s at every sample point, 2-5x less than SCIP (Gurobi,
+#: where installed, closes them in ~0.1 s); on larger cubes it closes some points in 1-9 s
+#: where SCIP stops above the gap but stalls at others (on the line D_c,max = 0.08 s, r = 6:
 #: 2 of 11 within 2 s, 40 % more CPU than SCIP alone), and where the gain box itself bounds
 #: the search it stalls at most (benchmarks/README.md)
 AUTO_BNB_S = 2.0
@@ -443,59 +444,42 @@ def _bnb_first(prob, i, loss) -> bool:
 
 
 def _certify_point(prob, i, gap, time_limit_s, warm, loss, solver):
-    """One certificate at local point i. ``"auto"``: first, where :func:`_bnb_first`, the
-    package's branch and bound (``solver="bnb"``) with a CPU limit of :data:`AUTO_BNB_S`; if
-    that did not settle the point, Gurobi with a work limit of :data:`AUTO_FIRST_S` where
-    gurobipy is installed, then, if that did not reach the gap, SCIP with ``time_limit_s``,
-    each warm-started from the verified design before it; the brackets are combined by
-    :func:`~.global_gurobi.combine` (each end valid on its own; brackets that do not overlap
-    are an error). Without gurobipy and where the branch and bound does not run first,
-    ``"auto"`` is SCIP."""
+    """One certificate at local point i. ``"auto"`` runs stages until one settles the point
+    (optimal or infeasible): Gurobi with a work limit of :data:`AUTO_FIRST_S` where gurobipy
+    is installed (it closes easy points in ~0.1 CPU s), then, where :func:`_bnb_first`, the
+    package's branch and bound (``solver="bnb"``) with a CPU limit of :data:`AUTO_BNB_S`,
+    then SCIP with ``time_limit_s``; each stage is warm-started from the verified design of
+    the stage before, and the brackets are combined by :func:`~.global_gurobi.combine`
+    (each end valid on its own; brackets that do not overlap are an error). Without
+    gurobipy the branch and bound comes first (where it runs); Gurobi's model and the
+    branch and bound are Theorem 4's only, so other stability conditions go to SCIP."""
     kw = {"gap": gap, "instance": i, "cross_check": False, "loss": loss}
-    if solver == "auto" and _bnb_first(prob, i, loss):
-        from dataclasses import replace
-
-        from .global_gurobi import _summary, combine
-
-        t0 = time.perf_counter()
-        first = certify_p1(prob, time_limit_s=AUTO_BNB_S, warm_start=warm, solver="bnb",
-                           **kw)
-        if first.status in (OPTIMAL, INFEASIBLE):
-            return first
-        if first.verified:
-            warm = SimpleNamespace(gain=first.gain, packet_loss=first.packet_loss)
-        second = _certify_external(prob, i, gap, time_limit_s, warm, loss, solver)
-        if first.status == ERROR:
-            return second
-        both = combine(second, first, time.perf_counter() - t0)
-        return replace(both, checks={"solvers": _summary(second), "bnb": _summary(first)})
-    return _certify_external(prob, i, gap, time_limit_s, warm, loss, solver)
-
-
-def _certify_external(prob, i, gap, time_limit_s, warm, loss, solver):
-    """:func:`_certify_point` without the branch and bound first: ``"auto"`` is Gurobi
-    first where installed, then SCIP."""
-    kw = {"gap": gap, "instance": i, "cross_check": False, "loss": loss}
-    if solver == "auto" and prob.stability != "theorem4":  # Gurobi's model is P1's only
-        solver = "scip"
     if solver != "auto":
         return certify_p1(prob, time_limit_s=time_limit_s, warm_start=warm, solver=solver,
                           **kw)
-    if not gurobi_available():
-        return certify_p1(prob, time_limit_s=time_limit_s, warm_start=warm, **kw)
+    stages = []
+    if prob.stability == "theorem4" and gurobi_available():
+        stages.append(("gurobi", min(AUTO_FIRST_S, time_limit_s)))
+    if _bnb_first(prob, i, loss):
+        stages.append(("bnb", AUTO_BNB_S))
+    stages.append(("scip", time_limit_s))
     from .global_gurobi import combine
 
     t0 = time.perf_counter()
-    first = certify_p1(prob, time_limit_s=min(AUTO_FIRST_S, time_limit_s), warm_start=warm,
-                       solver="gurobi", **kw)
-    if first.status in (OPTIMAL, INFEASIBLE):
-        return first
-    if first.verified:
-        warm = SimpleNamespace(gain=first.gain, packet_loss=first.packet_loss)
-    second = certify_p1(prob, time_limit_s=time_limit_s, warm_start=warm, **kw)
-    if first.status == ERROR:
-        return second
-    return combine(second, first, time.perf_counter() - t0)
+    acc = None
+    for name, limit in stages:
+        res = certify_p1(prob, time_limit_s=limit, warm_start=warm, solver=name, **kw)
+        if res.verified:
+            warm = SimpleNamespace(gain=res.gain, packet_loss=res.packet_loss)
+        if acc is None or acc.status == ERROR:  # an earlier stage's error is passed over
+            acc = res
+        else:  # a later stage's error, or brackets that do not overlap, is an error
+            acc = combine(res, acc, time.perf_counter() - t0)
+            if acc.status == ERROR:
+                return acc
+        if acc.status in (OPTIMAL, INFEASIBLE):
+            return acc
+    return acc
 
 
 def _infeasible(reason: str, source: str = ANALYTIC, seconds: float = 0.0) -> PointCertificate:
