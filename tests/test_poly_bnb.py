@@ -196,15 +196,23 @@ def test_refuses_what_it_does_not_cover():
 
 
 @pytest.mark.timeout(60)
-def test_grid_line_with_auto():
-    """A line of rho through Table II with solver auto (the branch and bound first: the
-    search cubes are small at D_c,max = 0.1): every point is settled, J* of Table II is
-    bracketed, and the lower ends are non-increasing in rho as J* is."""
+def test_grid_line_with_auto(monkeypatch):
+    """A line of rho through Table II with solver auto and no Gurobi (the package's default,
+    licence-free path): the branch and bound runs first (the search cubes are small at
+    D_c,max = 0.1) and settles every point, J* of Table II is bracketed, and the lower ends
+    are non-increasing in rho as J* is."""
+    from csc_analysis.bounds import grid_certify
+
+    monkeypatch.setattr(grid_certify, "gurobi_available", lambda: False)
+    calls = []
+    real = pb.certify_bnb
+    monkeypatch.setattr(pb, "certify_bnb", lambda *a, **k: calls.append(1) or real(*a, **k))
     scs = [scenario({"control.rho": r}) for r in (0.999, 0.9995)]
     prob = P1Problem.from_scenarios(scs)
     j_star = stored()["entries"]["table2"]
     g = certify_grid(prob, gap=1e-3, time_limit_s=5.0, solver="auto")
     pts = g.points
+    assert calls and len(calls) == g.direct  # every certificate was the branch and bound's
     assert all(p.status == OPTIMAL for p in pts), [p.reason for p in pts]
     assert pts[0].lower <= j_star["upper"] and pts[0].upper >= j_star["lower"]
     assert pts[0].lower >= pts[1].lower * (1 - 1e-12)
