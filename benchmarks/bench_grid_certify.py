@@ -20,8 +20,9 @@ Modes (``python benchmarks/bench_grid_certify.py MODE``):
            distribution of the per-point certificate time.
 ``solvers`` SCIP, Gurobi and both on the same points (``--points``), one run.
 ``auto``   lines of rho (``--lines``) by the grid machinery with SCIP alone, with ``auto``
-           as it was (Gurobi first where installed, then SCIP) and with ``auto`` (the
-           branch and bound first where it applies), SCIP on its CPU clock:
+           without Gurobi (the branch and bound where it applies, then SCIP: the package's
+           licence-free path), ``auto`` as it was (Gurobi, then SCIP) and ``auto``
+           (Gurobi, the branch and bound, SCIP), SCIP on its CPU clock:
            CPU seconds, counts, the gaps of limit-stopped points.
 ``bnb``    the package's own branch and bound (``solver="bnb"``, bounds/poly_bnb.py) against
            SCIP on the same points (``--points``; default: 12 points of the default grid,
@@ -183,16 +184,19 @@ def auto(spec: list[str], limit: float) -> None:
 
     _scip_cpu_clock()
     cube = gc.AUTO_BNB_MAX_CUBE
-    tot = {"scip": [0.0, 0], "auto without bnb": [0.0, 0], "auto": [0.0, 0]}
+    has_gurobi = gc.gurobi_available
+    tot = {"scip": [0.0, 0], "auto, no Gurobi": [0.0, 0], "auto without bnb": [0.0, 0],
+           "auto": [0.0, 0]}
     for item in spec:
         d, r = item.split(",")
         prob, de = _line(float(d), int(r))
         des = [Design(x.gain, x.w_u, x.w_d, "DE") if x.feasible else None for x in de]
         for s in tot:
             gc.AUTO_BNB_MAX_CUBE = -1.0 if s == "auto without bnb" else cube
+            gc.gurobi_available = (lambda: False) if "no Gurobi" in s else has_gurobi
             c0 = time.process_time()
             g = certify_grid(prob, gap=GAP, time_limit_s=limit, designs=des,
-                             solver=s.split()[0])
+                             solver=s.split()[0].rstrip(","))
             cpu = time.process_time() - c0
             n_ok = g.stats["counts"]["optimal"] + g.stats["counts"]["infeasible"]
             tot[s][0] += cpu
