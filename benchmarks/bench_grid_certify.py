@@ -177,9 +177,8 @@ def _scip_cpu_clock() -> None:
 
 
 def auto(spec: list[str], limit: float) -> None:
-    """Lines of rho certified by the grid machinery with SCIP alone and with ``auto``
-    (the branch and bound first where P1c's ball lies inside the gain box, then Gurobi
-    where installed, then SCIP), SCIP on its CPU clock; CPU seconds and counts."""
+    """Lines of rho certified by the grid machinery with SCIP alone and three ways with
+    ``auto`` (module docstring), SCIP on its CPU clock; CPU seconds and counts."""
     from csc_analysis.bounds import grid_certify as gc
 
     _scip_cpu_clock()

@@ -284,9 +284,8 @@ def certify_grid(problem: P1Problem, *, gap: float = 1e-3, time_limit_s: float =
     lower_bounds : None or one valid lower bound on J* per instance (NaN: none), e.g. the
         sweep's convex or gain-branch bound.
     solver : passed to :func:`~.global_opt.certify_p1` (``"scip"``, ``"gurobi"``,
-        ``"both"``, ``"bnb"``), or ``"auto"`` (:func:`_certify_point`: the package's branch
-        and bound first where its search cube is small, then Gurobi where installed, then
-        SCIP).
+        ``"both"``, ``"bnb"``), or ``"auto"`` (:func:`_certify_point`: Gurobi where installed,
+        the package's branch and bound where its search cube is small, then SCIP).
     propagate : False certifies every point directly (the reference the tests and the
         benchmark compare with); the least loss is still shared.
     progress : None or a callable ``f(done_points)`` called after each line.

@@ -149,8 +149,8 @@ CERTIFY_SOLVER = "auto"
 def main_options(fast: bool, certify: bool) -> dict:
     """The main sweep's ``[sweep]`` options: DE, the tighter lower bound (gain branch), and
     with ``certify`` the certified bracket at every point (bounds.grid_certify; the solver
-    ``auto``: the package's branch and bound first where it applies, then Gurobi where
-    gurobipy is installed, then SCIP)."""
+    ``auto``: Gurobi where gurobipy is installed, the package's branch and bound where it
+    applies, then SCIP)."""
     opts = {"name": "report-main", "chunk_size": 32,
             "gain_branch_nodes": GAIN_BRANCH_FAST if fast else GAIN_BRANCH_FULL}
     if certify:

@@ -66,8 +66,8 @@ from ..validation import (
 Design = Literal["de", "lq_split"]
 _CERTIFY_FIELDS = ("certify", "certify_gap", "certify_time_limit_s", "certify_solver")
 #: solvers of the certificate (bounds.grid_certify): "bnb" the package's own branch and
-#: bound (bounds.poly_bnb); "auto" is that first where its search cube is small, then
-#: Gurobi first (a short limit) then SCIP where gurobipy is installed, SCIP otherwise
+#: bound (bounds.poly_bnb); "auto" is Gurobi (a short limit) where gurobipy is installed,
+#: then that where its search cube is small, then SCIP
 CERTIFY_SOLVERS: tuple[str, ...] = ("scip", "gurobi", "both", "bnb", "auto")
 _GAIN_BRANCH_FIELDS = ("gain_branch_nodes", "gain_branch_gap")
 DESIGNS: tuple[str, ...] = ("de", "lq_split")

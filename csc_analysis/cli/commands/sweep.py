@@ -60,8 +60,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--solver", default=None, choices=("scip", "gurobi", "both", "bnb", "auto"),
                    help="the certificate's solver (default scip; both: cross-checked; bnb: "
                    "the package's own branch and bound on K, one input, no external solver; "
-                   "auto: bnb first where its search cube is small, then Gurobi where "
-                   "installed, then SCIP)")
+                   "auto: Gurobi where installed, bnb where its search cube is small, "
+                   "then SCIP)")
     p.add_argument("--certify-gap", type=float, default=None, metavar="G",
                    help="relative gap of each point's certificate, in (0, 1) (default 1e-3)")
     p.add_argument("--certify-time-limit", type=float, default=None, metavar="S",
