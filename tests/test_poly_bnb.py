@@ -216,3 +216,22 @@ def test_grid_line_with_auto(monkeypatch):
     assert all(p.status == OPTIMAL for p in pts), [p.reason for p in pts]
     assert pts[0].lower <= j_star["upper"] and pts[0].upper >= j_star["lower"]
     assert pts[0].lower >= pts[1].lower * (1 - 1e-12)
+
+
+@pytest.mark.timeout(60)
+def test_cli_certify_solver_bnb(capsys):
+    """``csc certify --solver bnb --json``: optimal at Table II, J* bracketed, the solver
+    named; with ``--stability both`` one line on stderr and exit 2."""
+    import json
+
+    from csc_analysis.cli import main
+
+    rc = main(["certify", "--solver", "bnb", "--gap", "1e-3", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    j_star = stored()["entries"]["table2"]
+    assert rc == 0 and out["status"] == OPTIMAL and out["verified"]
+    assert out["lower_bound"] <= j_star["upper"] and out["upper_bound"] >= j_star["lower"]
+    assert out["solver"] == pb.SOLVER_NAME and out["checks"]["bnb"]["boxes"] > 0
+    rc = main(["certify", "--solver", "bnb", "--stability", "both"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "theorem4" in err[0]

@@ -90,6 +90,13 @@ def run(args: argparse.Namespace) -> int:
     check_seed("--seed", args.seed)
     sc = operating_point_scenario(args)
     prob = P1Problem.from_scenario(sc, variant=variant)
+    if args.solver == "bnb":  # before the DE run: one line, exit 2
+        from ...bounds.poly_bnb import applicable
+        from ...errors import InvalidArgumentError
+
+        why = applicable(prob)
+        if why:
+            raise InvalidArgumentError(f"--solver bnb: {why}; use --solver scip")
     de = solve_p1(prob, settings=sc.de, seed=args.seed)
     out = certificate(prob, de, args.cert_gap, args.cert_time_limit, args.solver)
     if args.json:
