@@ -82,6 +82,16 @@ SOURCES: tuple[str, ...] = (DIRECT, PROPAGATED, ANALYTIC)
 _FLOOR_MARGIN = 1e-12
 #: solver="auto": Gurobi's limit before SCIP takes over [work units, about 1-3 CPU s each]
 AUTO_FIRST_S = 0.3
+#: solver="auto": the package's own branch and bound (bounds.poly_bnb) runs, after Gurobi
+#: where installed and before SCIP, with this CPU-time limit [s], at points whose search cube
+#: (the gain box within the ball P1c implies) has a half width of at most AUTO_BNB_MAX_CUBE:
+#: there it closed 1e-3 in 0.1-0.3 CPU s at every sample point, 2-5x less than SCIP (Gurobi,
+#: where installed, closes them in ~0.1 s); on larger cubes it closes some points in 1-9 s
+#: where SCIP stops above the gap but stalls at others (on the line D_c,max = 0.08 s, r = 6:
+#: 2 of 11 within 2 s, 40 % more CPU than SCIP alone), and where the gain box itself bounds
+#: the search it stalls at most (benchmarks/README.md)
+AUTO_BNB_S = 2.0
+AUTO_BNB_MAX_CUBE = 3.0
 
 
 @dataclass(frozen=True)
@@ -274,7 +284,8 @@ def certify_grid(problem: P1Problem, *, gap: float = 1e-3, time_limit_s: float =
     lower_bounds : None or one valid lower bound on J* per instance (NaN: none), e.g. the
         sweep's convex or gain-branch bound.
     solver : passed to :func:`~.global_opt.certify_p1` (``"scip"``, ``"gurobi"``,
-        ``"both"``), or ``"auto"`` (:func:`_certify_point`: Gurobi first where installed).
+        ``"both"``, ``"bnb"``), or ``"auto"`` (:func:`_certify_point`: Gurobi where installed,
+        the package's branch and bound where its search cube is small, then SCIP).
     propagate : False certifies every point directly (the reference the tests and the
         benchmark compare with); the least loss is still shared.
     progress : None or a callable ``f(done_points)`` called after each line.
@@ -291,6 +302,12 @@ def certify_grid(problem: P1Problem, *, gap: float = 1e-3, time_limit_s: float =
     if hints.size != i_n:
         raise InvalidArgumentError(f"lower_bounds must have one entry per instance ({i_n}), "
                                    f"got {hints.size}")
+    if solver == "bnb":  # before any work: the branch and bound covers one input, P1c
+        from .poly_bnb import applicable
+
+        why = applicable(problem)
+        if why:
+            raise InvalidArgumentError(f"solver 'bnb': {why}; use solver 'scip' or 'auto'")
     t0 = time.perf_counter()
     lines = rho_lines(problem) if propagate else [np.array([i]) for i in range(i_n)]
     out: list[PointCertificate | None] = [None] * i_n
@@ -415,34 +432,53 @@ def gurobi_available() -> bool:
     return True
 
 
+def _bnb_first(prob, i, loss) -> bool:
+    """Whether ``"auto"`` runs :mod:`.poly_bnb` first at local point i: a problem it covers
+    whose search cube (the gain box within P1c's ball) has a half width of at most
+    :data:`AUTO_BNB_MAX_CUBE`."""
+    from .poly_bnb import applicable, gain_problem
+
+    one = prob.instance(i)
+    return not applicable(one) and gain_problem(one, loss.eps_lower).box <= AUTO_BNB_MAX_CUBE
+
+
 def _certify_point(prob, i, gap, time_limit_s, warm, loss, solver):
-    """One certificate at local point i. ``"auto"``: Gurobi with a work limit of
-    :data:`AUTO_FIRST_S` (at most ``time_limit_s``) where gurobipy is installed, then,
-    if that did not reach the gap, SCIP with ``time_limit_s``, warm-started from Gurobi's
-    verified design; the two brackets are combined by :func:`~.global_gurobi.combine`
+    """One certificate at local point i. ``"auto"`` runs stages until one settles the point
+    (optimal or infeasible): Gurobi with a work limit of :data:`AUTO_FIRST_S` where gurobipy
+    is installed (it closes easy points in ~0.1 CPU s), then, where :func:`_bnb_first`, the
+    package's branch and bound (``solver="bnb"``) with a CPU limit of :data:`AUTO_BNB_S`,
+    then SCIP with ``time_limit_s``; each stage is warm-started from the verified design of
+    the stage before, and the brackets are combined by :func:`~.global_gurobi.combine`
     (each end valid on its own; brackets that do not overlap are an error). Without
-    gurobipy ``"auto"`` is SCIP."""
+    gurobipy the branch and bound comes first (where it runs); Gurobi's model and the
+    branch and bound are Theorem 4's only, so other stability conditions go to SCIP."""
     kw = {"gap": gap, "instance": i, "cross_check": False, "loss": loss}
-    if solver == "auto" and prob.stability != "theorem4":  # Gurobi's model is P1's only
-        solver = "scip"
     if solver != "auto":
         return certify_p1(prob, time_limit_s=time_limit_s, warm_start=warm, solver=solver,
                           **kw)
-    if not gurobi_available():
-        return certify_p1(prob, time_limit_s=time_limit_s, warm_start=warm, **kw)
+    stages = []
+    if prob.stability == "theorem4" and gurobi_available():
+        stages.append(("gurobi", min(AUTO_FIRST_S, time_limit_s)))
+    if _bnb_first(prob, i, loss):
+        stages.append(("bnb", AUTO_BNB_S))
+    stages.append(("scip", time_limit_s))
     from .global_gurobi import combine
 
     t0 = time.perf_counter()
-    first = certify_p1(prob, time_limit_s=min(AUTO_FIRST_S, time_limit_s), warm_start=warm,
-                       solver="gurobi", **kw)
-    if first.status in (OPTIMAL, INFEASIBLE):
-        return first
-    if first.verified:
-        warm = SimpleNamespace(gain=first.gain, packet_loss=first.packet_loss)
-    second = certify_p1(prob, time_limit_s=time_limit_s, warm_start=warm, **kw)
-    if first.status == ERROR:
-        return second
-    return combine(second, first, time.perf_counter() - t0)
+    acc = None
+    for name, limit in stages:
+        res = certify_p1(prob, time_limit_s=limit, warm_start=warm, solver=name, **kw)
+        if res.verified:
+            warm = SimpleNamespace(gain=res.gain, packet_loss=res.packet_loss)
+        if acc is None or acc.status == ERROR:  # an earlier stage's error is passed over
+            acc = res
+        else:  # a later stage's error, or brackets that do not overlap, is an error
+            acc = combine(res, acc, time.perf_counter() - t0)
+            if acc.status == ERROR:
+                return acc
+        if acc.status in (OPTIMAL, INFEASIBLE):
+            return acc
+    return acc
 
 
 def _infeasible(reason: str, source: str = ANALYTIC, seconds: float = 0.0) -> PointCertificate:

@@ -42,9 +42,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_operating_point_arguments(p)
     add_certify_arguments(p)
     p.add_argument("--seed", type=int, default=0, help="seed of the DE warm start (default 0)")
-    p.add_argument("--solver", default="scip", choices=("scip", "gurobi", "both"),
+    p.add_argument("--solver", default="scip", choices=("scip", "gurobi", "both", "bnb"),
                    help="the global solver (default scip; gurobi needs gurobipy; both: "
-                   "the two brackets must overlap, else status error)")
+                   "the two brackets must overlap, else status error; bnb: the package's "
+                   "own branch and bound on the gain, no external solver, one input and "
+                   "--stability theorem4 only, its time limit in CPU seconds)")
     add_variant_argument(p)
 
 
@@ -92,6 +94,13 @@ def run(args: argparse.Namespace) -> int:
     choice = resolve_variant(args, sc)
     variant = choice.variant
     prob = P1Problem.from_scenario(sc, variant=variant)
+    if args.solver == "bnb":  # before the DE run: one line, exit 2
+        from ...bounds.poly_bnb import applicable
+        from ...errors import InvalidArgumentError
+
+        why = applicable(prob)
+        if why:
+            raise InvalidArgumentError(f"--solver bnb: {why}; use --solver scip")
     de = solve_p1(prob, settings=sc.de, seed=args.seed)
     out = certificate(prob, de, args.cert_gap, args.cert_time_limit, args.solver)
     out |= variant_fields(choice, sc, out["w_u"], out["w_d"])
