@@ -93,7 +93,7 @@ every other certificate."""
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -545,7 +545,8 @@ class BnBResult:
 
 def branch_and_bound(gp: GainProblem, *, gap: float = 1e-3, max_boxes: int = 2_000_000,
                      time_limit_s: float = 10.0, starts=(), batch: int = 2048,
-                     start_split: int = 4, rho_margin: float = 1e-9) -> BnBResult:
+                     start_split: int = 4, rho_margin: float = 1e-9,
+                     discard=None) -> BnBResult:
     """Bracket ``V(eps) = min {J(K) : rate(K) <= rho, K in the cube}`` (module docstring).
 
     Parameters
@@ -560,6 +561,12 @@ def branch_and_bound(gp: GainProblem, *, gap: float = 1e-3, max_boxes: int = 2_0
     start_split : the cube is first cut into ``start_split ** n`` boxes.
     rho_margin : the local solve aims at ``rate <= rho - rho_margin (rho - floor)`` so that
         its point stays feasible after the move to the verified split.
+    discard : optional, for ``stability = "both"``: a
+        :class:`~csc_analysis.bounds.ms_discard.MeanSquareDiscard` at this loss. A box it
+        proves to hold no gain with exact rate <= rho is discarded (the bound above then
+        holds over the gains meeting both conditions), an undecided one is split along its
+        widest side, a centre counts as an incumbent only if its rate is <= rho, and the
+        local solve (which knows P1c only) is not used.
     """
     t0 = time.thread_time()
     n = gp.n
@@ -572,6 +579,8 @@ def branch_and_bound(gp: GainProblem, *, gap: float = 1e-3, max_boxes: int = 2_0
     if starts:
         st = np.array(starts)
         ok = rate_and_gradient(gp, st)[0] <= gp.rho
+        if discard is not None:
+            ok &= _ms_rates(gp, st) <= gp.rho
         if ok.any():
             jv = np.where(ok, cost_and_gradient(gp, st)[0], np.inf)
             i = int(np.argmin(jv))
@@ -599,13 +608,22 @@ def branch_and_bound(gp: GainProblem, *, gap: float = 1e-3, max_boxes: int = 2_0
         else:
             capb = np.full(c.shape[0], -np.inf)
         bb = box_bounds(gp, c, h)
+        if discard is not None:
+            lb0 = np.maximum(np.maximum(bb.lower, parent), capb)
+            drop, undecided = discard(c, np.sqrt(np.sum(h * h, axis=1)), lb0, best)
+            bb = replace(bb, lower=np.where(drop, np.inf, bb.lower),
+                         centre_ok=bb.centre_ok & ~drop & ~undecided,
+                         share=np.where(undecided[:, None], h, bb.share))
         lb = np.maximum(np.maximum(bb.lower, parent), capb)
+        if discard is not None:
+            lb = np.where(np.isfinite(bb.lower), lb, np.inf)
         ok = bb.centre_ok & np.isfinite(bb.centre_cost)
         if ok.any():
             i = int(np.argmin(np.where(ok, bb.centre_cost, np.inf)))
             if bb.centre_cost[i] < best:
                 best, best_k = float(bb.centre_cost[i]), c[i].copy()
-        if best_k is not None and best < last_solved * (1 - 1e-6) and solves < 8:
+        if (discard is None and best_k is not None and best < last_solved * (1 - 1e-6)
+                and solves < 8):
             loc = local_solve(gp, best_k, rho_in)
             solves += 1
             last_solved = best
@@ -668,11 +686,18 @@ def branch_and_bound(gp: GainProblem, *, gap: float = 1e-3, max_boxes: int = 2_0
 # ---------------------------------------------------------------- the certificate
 
 
+def _ms_rates(gp: GainProblem, k: np.ndarray) -> np.ndarray:
+    """Exact mean-square rates at the gains k (P, n) at this problem's loss."""
+    from ..model.stability import mean_square_rates
+
+    return mean_square_rates(gp.a, gp.b[:, None], k[:, None, :], 1.0 - gp.keep)
+
+
 def applicable(problem: P1Problem) -> str:
     """"" if :func:`certify_bnb` covers ``problem``, else the reason it does not."""
-    if problem.stability != "theorem4":
-        return (f"the branch and bound covers the stability condition 'theorem4' only, got "
-                f"{problem.stability!r}")
+    if problem.stability not in ("theorem4", "both"):
+        return (f"the branch and bound covers the stability conditions 'theorem4' and "
+                f"'both' (P1c is its bound's half-space), got {problem.stability!r}")
     if problem.n_inputs != 1:
         return (f"the branch and bound covers one input (m = 1: Theorem 4's bound is then "
                 f"convex in K), got m = {problem.n_inputs}")
@@ -745,8 +770,13 @@ def certify_bnb(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 
         best = verified(transfer_gain(warm, w_eps, loss.eps_min))
         starts.append(transfer_gain(warm, w_eps, loss.eps_lower).ravel())
     gp = gain_problem(prob, loss.eps_lower)
+    discard = None
+    if prob.stability == "both":  # V(eps) is non-decreasing in eps for every condition
+        from .ms_discard import MeanSquareDiscard  # (derivations/mean_square_design.py)
+
+        discard = MeanSquareDiscard(prob.a_tilde, prob.b_tilde, loss.eps_lower, gp.rho)
     res = branch_and_bound(gp, gap=gap / 2, time_limit_s=time_limit_s, starts=starts,
-                           max_boxes=max_boxes)
+                           max_boxes=max_boxes, discard=discard)
     checks["bnb"] = {"status": res.status, "lower": res.lower, "upper": res.upper,
                      "boxes": res.boxes, "open": res.open, "cpu_seconds": res.cpu_seconds,
                      "local_solves": res.local_solves, "search_cube": gp.box}
