@@ -94,3 +94,25 @@ def test_discards_are_sound_against_the_full_operator(plant):
                             rng.uniform(-1, 1, (24, 3))])
     k = kc[drop][:, None] + h * units[None, :, None, :]
     assert np.all(_kron_rate(a, b, k, EPS) > 0.999)
+
+
+@pytest.mark.timeout(60)
+def test_boxes_straddling_the_boundary_are_kept(plant):
+    """Boxes whose centre's rate lies just above rho but which hold gains below it (found
+    here by sampling the full operator) are never discarded."""
+    a, b = plant
+    rng = np.random.default_rng(2)
+    k_both = np.array([[0.1523, 0.0611, -0.0947]])  # J*(both)'s gain: rate 0.999
+    kc = k_both[None] + rng.uniform(-0.02, 0.02, (4000, 1, 3))
+    r = _kron_rate(a, b, kc, EPS)
+    kc = kc[(r > 0.999) & (r < 1.002)][:60]
+    h = 0.004
+    units = np.concatenate([np.array(np.meshgrid(*[[-1, 1]] * 3)).reshape(3, -1).T,
+                            rng.uniform(-1, 1, (24, 3))])
+    pts = kc[:, None] + h * units[None, :, None, :]
+    straddle = np.any(_kron_rate(a, b, pts, EPS) <= 0.999, axis=1)
+    assert straddle.sum() >= 10
+    disc = MeanSquareDiscard(a, b, EPS, 0.999, per_round=60)
+    drop, und = disc(kc.reshape(kc.shape[0], -1), np.full(kc.shape[0], np.sqrt(3) * h))
+    assert not np.any(drop & straddle)
+    assert np.all(und[straddle])
