@@ -186,9 +186,10 @@ def test_infeasible_just_below_the_least_rate(table2_problem):
 
 
 def test_refuses_what_it_does_not_cover():
-    """Stability conditions other than Theorem 4's: an InvalidArgumentError naming it, from
-    certify_p1 and from certify_grid."""
-    prob = P1Problem.from_scenario(scenario({"control.stability": "both"}))
+    """A condition without P1c (mean_square: the half-spaces need it): an
+    InvalidArgumentError naming what is covered, from certify_p1 and from certify_grid
+    (``both`` is covered: tests/test_poly_bnb_both.py)."""
+    prob = P1Problem.from_scenario(scenario({"control.stability": "mean_square"}))
     with pytest.raises(InvalidArgumentError, match="theorem4"):
         certify_p1(prob, solver="bnb", time_limit_s=1.0)
     with pytest.raises(InvalidArgumentError, match="theorem4"):  # before any work

@@ -320,7 +320,7 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
     solver : ``"scip"`` (default), ``"gurobi"`` or ``"both"`` (:mod:`.global_gurobi`:
         the same reduced model on Gurobi; ``both`` requires the two brackets to overlap),
         or ``"bnb"`` (:func:`~.poly_bnb.certify_bnb`: the package's own branch and bound on
-        K, no external solver; one input and stability ``theorem4`` only; its time limit
+        K, no external solver; one input and stability ``theorem4`` or ``both``; its time limit
         is CPU time of the calling thread).
 
     Raises

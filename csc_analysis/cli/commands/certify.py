@@ -46,7 +46,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the global solver (default scip; gurobi needs gurobipy; both: "
                    "the two brackets must overlap, else status error; bnb: the package's "
                    "own branch and bound on the gain, no external solver, one input and "
-                   "--stability theorem4 only, its time limit in CPU seconds)")
+                   "--stability theorem4 or both, its time limit in CPU seconds)")
     add_variant_argument(p)
 
 
