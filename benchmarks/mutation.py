@@ -43,6 +43,17 @@ MODULES = ["csc_analysis/bounds/global_opt.py", "csc_analysis/bounds/global_mode
 TESTS = ["tests/test_certificate_threshold.py", "tests/test_known_optima.py",
          "tests/test_fleet_exact.py", "tests/test_fleet_allocate.py",
          "tests/test_fleet_reduce.py"]
+#: the fast tests of test_bounds_gain_branch.py (about 7 s in fast mode; the Table II and
+#: grid-point tests, 37 s and 9 s, stay out): without them most mutants of
+#: gain_relaxation_bound are reached only by the known-optima tests
+TESTS += [f"tests/test_bounds_gain_branch.py::{t}" for t in (
+    "test_cheap_bracket_is_below_the_fine_one_and_close",
+    "test_scalar_plant_is_exact_and_below_the_hand_solution",
+    "test_two_state_plant_stays_below_a_brute_force_grid",
+    "test_batch_matches_single_calls_and_de_costs",
+    "test_two_input_plant_is_below_the_certified_design",
+    "test_infeasible_and_unknown_statuses", "test_an_unsolved_root_gives_no_bound",
+    "test_bad_input_names_the_argument")]
 #: (group, mutmut name globs): the functions that decide a certificate; small groups first,
 #: so that a run stopped early has touched every module
 GROUPS = [
@@ -114,6 +125,8 @@ def main(argv=None) -> int:
     ap.add_argument("--work", default="/tmp/csc_mutation", help="scratch directory")
     ap.add_argument("--groups", nargs="*", help="groups to run (default: all, in order)")
     ap.add_argument("--report", action="store_true", help="print the last run's counts")
+    ap.add_argument("--max-children", type=int, default=1,
+                    help="mutants tested at once (default 1: the machine is shared)")
     ap.add_argument("--minutes", type=float, default=None,
                     help="stop after this many minutes (the results so far are kept, the "
                          "rest stay 'not checked'; a second run continues with them)")
@@ -129,8 +142,10 @@ def main(argv=None) -> int:
         # of the selected tests first (minutes here), so the groups are not run one by one
         t0 = time.time()
         print(f"== mutmut run ({len(globs)} patterns)", flush=True)
-        proc = subprocess.Popen([sys.executable, "-m", "mutmut", "run", *globs], cwd=work,
-                                env=env, stdout=subprocess.DEVNULL,
+        log = open(work / "mutmut.log", "ab")  # mutmut's own progress lines
+        proc = subprocess.Popen([sys.executable, "-m", "mutmut", "run",
+                                 "--max-children", str(args.max_children), *globs], cwd=work,
+                                env=env, stdout=log, stderr=subprocess.STDOUT,
                                 start_new_session=True)  # mutmut and its forks: one group
         try:
             proc.wait(timeout=None if args.minutes is None else 60 * args.minutes)
@@ -138,6 +153,7 @@ def main(argv=None) -> int:
             os.killpg(proc.pid, signal.SIGTERM)  # mutmut keeps every finished result
             proc.wait()
             print(f"   stopped after {args.minutes:g} min", flush=True)
+        log.close()
         print(f"   {time.time() - t0:.0f} s", flush=True)
     out = summary(work)
     for name, s in out.items():
