@@ -278,6 +278,104 @@ def scalar_optimum(sc, eps: float, rho: float | None = None) -> ScalarOptimum:
                          threshold)
 
 
+# ------------------------------------------------------------------ the stability variants
+
+
+@dataclass(frozen=True)
+class ScalarStabilityOptimum:
+    """The closed-form answer of the design problem with the exact mean-square condition
+    (stability ``mean_square`` or ``both``) for n = m = N = 1 at loss ``eps``.
+
+    ``interval`` is {K in the gain box : the condition holds} (empty: ``lo > hi`` or nan),
+    ``binds`` which condition clips the vertex of J (``"mean_square"``, ``"theorem4"`` or
+    ``"none"``), ``floor`` the gain-independent bound of the package's analytic test
+    (``eps a~^2``; for ``both`` also Theorem 4's floor), ``threshold`` the least rho at
+    which some gain of the box meets the condition (feasible iff rho >= it, up to the
+    strictness of the Lyapunov certificate at the threshold itself).
+    """
+
+    eps: float
+    stability: str
+    rho: float
+    j_star: float
+    gain: float
+    interval: tuple[float, float]
+    binds: str
+    floor: float
+    threshold: float
+
+
+def scalar_stability_optimum(sc, eps: float, stability: str,
+                             rho: float | None = None) -> ScalarStabilityOptimum:
+    """J* of the one-state, horizon-1 design problem with the exact mean-square rate.
+
+    The second-moment map of the scalar lossy loop is multiplication by r(K) = eps a~^2 +
+    keep (a~ + b~K)^2 (MODEL.md section 5, ``T_K(eps)`` for n = 1), so r(K) <= rho is the
+    interval |a~ + b~K| <= sqrt((rho - eps a~^2) / keep) (empty for rho < eps a~^2), cut by
+    the gain box; ``both`` intersects it with Theorem 4's interval (:func:`scalar_optimum`).
+    J is the convex quadratic of :func:`scalar_optimum`, so J* = J(clip(K_v, interval)).
+    The box threshold of ``mean_square`` is eps a~^2 + keep (max(0, |a~| - |b~| g))^2 in
+    closed form; that of ``both``, min over the box of max(Theorem 4's rate, r), by bounded
+    Brent to 1e-13 in K on the two convex functions.
+    """
+    if stability not in ("mean_square", "both"):
+        raise ValueError(f"stability must be 'mean_square' or 'both', got {stability!r}")
+    c = consts(sc)
+    rho = c.rho if rho is None else float(rho)
+    a, b, x = float(c.a[0, 0]), float(c.b[0, 0]), float(c.x[0])
+    keep = 1.0 - eps
+    q, r, pf, g = float(c.q[0, 0]), float(c.r[0, 0]), float(c.pf[0, 0]), c.gain_bound
+    nan = float("nan")
+
+    def j_of(k):
+        return x * x * (q + r * k * k + pf * (a + keep * b * k) ** 2)
+
+    def ms_rate(k):
+        return eps * a * a + keep * (a + b * k) ** 2
+
+    k_v = -pf * a * keep * b / (r + pf * keep * keep * b * b)
+    floor = eps * a * a
+    threshold = floor + keep * max(0.0, abs(a) - abs(b) * g) ** 2
+    room = (rho - floor) / keep if keep > 0 else (np.inf if rho >= floor else -1.0)
+    if room < 0:
+        lo, hi = nan, nan
+    else:
+        ends = sorted(((-a - math.sqrt(room)) / b, (-a + math.sqrt(room)) / b))
+        lo, hi = max(ends[0], -g), min(ends[1], g)
+    t4 = None
+    if stability == "both":
+        t4 = scalar_optimum(sc, eps, rho)
+        floor = max(floor, t4.floor)
+        # Theorem 4's rate as scalar_optimum writes it (its two branches of F_e)
+        beta = eps * (1.0 - eps) * b * b * c.xm2 * c.s_geo
+        w = b * b / (x * x)
+
+        def t4_rate(k):
+            return max(a * a + keep * (2 * a * b * k + (b * b + c.e0 * w) * k * k),
+                       a * a + keep * (2 * a * b * k + (b * b + c.alpha * w) * k * k
+                                       + beta * w * k**4))
+
+        def both_rate(k):
+            return max(t4_rate(k), ms_rate(k))
+
+        res = scipy.optimize.minimize_scalar(both_rate, bounds=(-g, g), method="bounded",
+                                             options={"xatol": 1e-13})
+        threshold = min(float(res.fun), both_rate(-g), both_rate(g))
+        if np.isfinite(t4.j_star) and not (lo > hi):
+            lo, hi = max(lo, t4.interval[0]), min(hi, t4.interval[1])
+        else:
+            lo, hi = nan, nan
+    if not (lo <= hi):
+        return ScalarStabilityOptimum(eps, stability, rho, np.inf, nan, (lo, hi), "none",
+                                      floor, threshold)
+    k = min(max(k_v, lo), hi)
+    binds = "none"
+    if k != k_v:
+        binds = "mean_square" if ms_rate(k) >= rho * (1 - 1e-12) else "theorem4"
+    return ScalarStabilityOptimum(eps, stability, rho, j_of(k), k, (lo, hi), binds, floor,
+                                  threshold)
+
+
 # ------------------------------------------------------------------ polynomial model
 
 
