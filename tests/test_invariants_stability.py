@@ -11,9 +11,11 @@ threshold there (checked, not assumed). Every certificate (``certify_p1``,
 
 Mutations tried (applied by hand, these tests run, reverted; ``benchmarks/README.md``):
 ``_infeasible_by_floor`` with ``uses_theorem4`` for ``uses_mean_square`` (the mean-square
-floor never tested): ``test_mean_square_thresholds`` fails ("not run" expected); the exact
-rate's loss in ``_verified`` taken as 0 (the design checked at no loss):
-``test_certify_brackets_the_closed_form[ms_binds]`` fails (upper below J*).
+floor never tested): ``test_mean_square_thresholds`` fails ("not run" expected);
+``verify_design`` accepting every candidate of the variants as given: both cases of
+``test_certify_brackets_the_closed_form`` fail (upper below J*; "both" an error). The loss
+of the Lyapunov check in ``_verified`` set to 0 is not caught: ``evaluate_designs`` has
+already checked the exact rate at the loss (the certificate is a second, strict check).
 """
 
 from __future__ import annotations
@@ -104,7 +106,10 @@ def test_certify_brackets_the_closed_form(low, name):
     sc, ll = low
     stability, rho = _rho(name, sc, ll)
     prob, (j_lo, j_hi), opt = _case(sc, ll, stability, rho)
-    res = certify_p1(prob, gap=1e-5, time_limit_s=20, cross_check=False)
+    # a warm start between K* and the vertex of J: cheaper than J*, and (where the exact
+    # rate binds) it meets |a~ + b~K|^2 < rho but not the rate at the loss
+    warm = np.array([[0.8 * opt.gain]])
+    res = certify_p1(prob, gap=1e-5, time_limit_s=20, cross_check=False, warm_start=warm)
     assert res.status == OPTIMAL and res.verified, res.reason
     assert res.lower <= j_hi and res.upper >= j_lo
     assert res.upper <= j_hi * (1 + 1e-5) and res.lower >= j_lo * (1 - 1e-5)
