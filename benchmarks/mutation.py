@@ -3,8 +3,10 @@
 Not part of the test suite (it runs the tests hundreds of times). It copies the package,
 its tests and ``pyproject.toml`` into a scratch directory, appends a ``[tool.mutmut]``
 section (the seven modules below, the tests that target them, CSC_FAST mode, ``-x``), and
-runs ``mutmut run`` on the functions that carry the invariants (:data:`GROUPS`), with an
-optional time budget (a later run continues with the mutants not yet checked).
+runs ``mutmut run`` on the functions that carry the invariants (:data:`GROUPS`), one group
+after the other in the order given, one mutant at a time (``--max-children 1``), with an
+optional time budget (a later run on the same ``--work`` continues with the mutants not yet
+checked; a fresh ``--work`` is needed to pick up tests added since the copy was made).
 mutmut runs, for each mutant, only the selected tests that execute the mutated function.
 Results stay in the scratch directory (``mutmut results --all true`` there, ``mutmut show
 <name>`` for a diff); the summary per group is printed and written to ``summary.json``.
@@ -12,8 +14,9 @@ Results stay in the scratch directory (``mutmut results --all true`` there, ``mu
 Install: ``pip install -e '.[mutation]'`` (mutmut >= 3). Run (hours on a loaded 2-core
 machine; each group can be run alone)::
 
-    nice -n 10 python benchmarks/mutation.py                    # every group
-    nice -n 10 python benchmarks/mutation.py --groups rate_floor certify_p1
+    nice -n 19 python benchmarks/mutation.py                    # every group
+    nice -n 19 python benchmarks/mutation.py --work /tmp/m --groups reduce certify_p1 \
+        --minutes 80 > /tmp/m.out                               # mutmut's log: /tmp/m/mutmut.log
     python benchmarks/mutation.py --report                      # counts of the last run
 """
 
@@ -123,7 +126,8 @@ def summary(work: Path) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", default="/tmp/csc_mutation", help="scratch directory")
-    ap.add_argument("--groups", nargs="*", help="groups to run (default: all, in order)")
+    ap.add_argument("--groups", nargs="*",
+                    help="groups to run, in this order (default: all, in the order of GROUPS)")
     ap.add_argument("--report", action="store_true", help="print the last run's counts")
     ap.add_argument("--max-children", type=int, default=1,
                     help="mutants tested at once (default 1: the machine is shared)")
@@ -136,23 +140,44 @@ def main(argv=None) -> int:
         prepare(work)
         env = {**os.environ, "CSC_FAST": "1"}
         env.pop("PYTHONPATH", None)  # the mutated copy, not the worktree, must be imported
-        globs = [g for name, gs in GROUPS if not args.groups or name in args.groups
-                 for g in gs]
-        # one mutmut invocation: each one re-runs the clean and the coverage ("stats") runs
-        # of the selected tests first (minutes here), so the groups are not run one by one
+        known = dict(GROUPS)
+        order = args.groups or [name for name, _ in GROUPS]
+        bad = [g for g in order if g not in known]
+        if bad:
+            ap.error(f"unknown groups {bad}; known: {', '.join(known)}")
         t0 = time.time()
-        print(f"== mutmut run ({len(globs)} patterns)", flush=True)
+        deadline = None if args.minutes is None else t0 + 60 * args.minutes
         log = open(work / "mutmut.log", "ab")  # mutmut's own progress lines
-        proc = subprocess.Popen([sys.executable, "-m", "mutmut", "run",
-                                 "--max-children", str(args.max_children), *globs], cwd=work,
-                                env=env, stdout=log, stderr=subprocess.STDOUT,
-                                start_new_session=True)  # mutmut and its forks: one group
-        try:
-            proc.wait(timeout=None if args.minutes is None else 60 * args.minutes)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGTERM)  # mutmut keeps every finished result
-            proc.wait()
-            print(f"   stopped after {args.minutes:g} min", flush=True)
+        # one mutmut invocation per group, in the order given (the budget goes to the first
+        # groups first), each with the mutants of its group that have no result yet: mutmut
+        # re-runs every mutant named on its command line, and loads the coverage ("stats")
+        # of the selected tests from the scratch directory after the first run
+        for name in order:
+            left = None if deadline is None else deadline - time.time()
+            if left is not None and left <= 0:
+                break
+            res = results(work) if (work / "mutants").exists() else {}
+            pats = [re.compile("^" + re.escape(g).replace(r"\*", ".*") + "$")
+                    for g in known[name]]
+            mine = [k for k in res if any(p.match(k) for p in pats)]
+            todo = [k for k in mine if res[k] == "not checked"]
+            if mine and not todo:
+                print(f"== {name}: every mutant has a result", flush=True)
+                continue
+            names = todo or known[name]  # before the first run: the globs (mutants made)
+            print(f"== {name}: mutmut run on {len(todo) if todo else 'all'} mutants",
+                  flush=True)
+            proc = subprocess.Popen([sys.executable, "-m", "mutmut", "run",
+                                     "--max-children", str(args.max_children), *names],
+                                    cwd=work, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                    start_new_session=True)  # mutmut and its forks: a group
+            try:
+                proc.wait(timeout=left)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGTERM)  # mutmut keeps every finished result
+                proc.wait()
+                print(f"   stopped after {args.minutes:g} min", flush=True)
+                break
         log.close()
         print(f"   {time.time() - t0:.0f} s", flush=True)
     out = summary(work)
