@@ -1,0 +1,87 @@
+"""Invariants of ``bounds/global_opt.py``'s certificate that the bracket tests do not see
+(issue 23, item 4: killers of the mutation run's survivors, ``benchmarks/README.md``).
+
+References: the result record's rule as ``CertifyResult`` documents it (``gap = (upper -
+lower) / upper``; no gap without both ends), the closed-form exact rate of a scalar loop,
+and P1's scale invariance: with the initial state and the quantizer box multiplied by s,
+the quantized estimate, E_0, X_M'X_M (hence F_e) scale by s^2 and every ratio of Theorem 4
+is unchanged, so K* is the same and J* scales by s^2 (``tests/known_optima.py`` closed
+forms at both scales, checked here).
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from known_optima import SCALAR, least_loss, scalar_optimum, scenario
+
+from csc_analysis.bounds import global_opt as go
+from csc_analysis.bounds.global_opt import ERROR, INFEASIBLE, OPTIMAL, TIME_LIMIT, certify_p1
+from csc_analysis.model.design import P1Problem
+
+
+@pytest.fixture(scope="module")
+def scalar():
+    # _result reads only the split of the loss record (for a design's w_u, w_d)
+    return P1Problem.from_scenario(scenario(SCALAR)), SimpleNamespace(w_u=1e6, w_d=2e6)
+
+
+def test_result_record_gap_and_design_fields(scalar):
+    """Every path of ``_result``: the gap only where both ends are finite and ordered (a
+    cost below 1 included), nan for infeasible and error, inf otherwise; the design's
+    fields and its exact rate eps a~^2 + keep (a~ + b~K)^2."""
+    prob, loss = scalar
+    tol = {"gap": 1e-4}
+    k = np.array([[-1.5]])
+    a, b = prob.a_tilde[0, 0], prob.b_tilde[0, 0]
+
+    def res(status, **kw):
+        return go._result(status, prob, 0.0, tol, loss, **kw)
+
+    r = res(OPTIMAL, lower=0.25, design=(k, 0.5, 0.3), solver="S", solver_status="ok",
+            nodes=7, reason="why")
+    assert r.gap == 0.5 and r.lower == 0.25 and r.upper == 0.5 and r.verified
+    assert r.gain is k and r.packet_loss == 0.3 and (r.w_u, r.w_d) == (loss.w_u, loss.w_d)
+    assert r.mean_square_rate == pytest.approx(0.3 * a * a + 0.7 * (a + b * k[0, 0]) ** 2,
+                                               rel=1e-13)
+    assert (r.solver, r.solver_status, r.nodes, r.reason) == ("S", "ok", 7, "why")
+    assert r.stability == prob.stability and r.loss is loss and r.tolerances == tol
+    assert res(OPTIMAL, lower=2.0, design=(k, 2.0, 0.3)).gap == 0.0
+    # a loss above 1 (the unclipped closed form) is clipped for the exact rate
+    assert res(OPTIMAL, lower=1.0, design=(k, 2.0, 1.5)).mean_square_rate == \
+        pytest.approx(a * a, rel=1e-13)
+    inf = res(INFEASIBLE, lower=5.0, design=(k, 2.0, 0.3))
+    assert inf.lower == inf.upper == np.inf and np.isnan(inf.gap) and inf.gain is None
+    assert not inf.verified and inf.mean_square_rate is None and inf.w_u is None
+    assert res(TIME_LIMIT).gap == np.inf  # no end at all
+    assert res(TIME_LIMIT, design=(k, 2.0, 0.3)).gap == np.inf  # no lower end
+    assert res(TIME_LIMIT, lower=1.0).gap == np.inf  # no upper end
+    assert np.isnan(res(ERROR, lower=3.0, design=(k, 2.0, 0.3)).gap)  # lower > upper
+    assert np.isnan(res(ERROR).gap)
+    bare = res(ERROR)
+    assert (bare.solver, bare.solver_status, bare.nodes, bare.reason) == ("", "", 0, "")
+    assert bare.lower == -np.inf and bare.upper == np.inf and bare.gain is None
+
+
+@pytest.mark.timeout(60)
+def test_certificate_is_scale_invariant():
+    """Initial state and box times 1e-3: the closed form's J* times 1e-6 and K* unchanged;
+    the certificate brackets it with the requested relative gap, reported as such."""
+    sc1 = scenario(SCALAR)
+    s = 1e-3
+    sc = scenario({**SCALAR, "control.initial_state": [-50.0 * s],
+                   "sensing.box_lower": [-100.0 * s], "sensing.box_upper": [100.0 * s]})
+    ll1, ll = least_loss(sc1), least_loss(sc)
+    o1, o = scalar_optimum(sc1, ll1.eps_ref), scalar_optimum(sc, ll.eps_ref)
+    assert o.j_star == pytest.approx(s * s * o1.j_star, rel=1e-12) and o.gain == o1.gain
+    j_lo = scalar_optimum(sc, ll.eps_ref - ll.eps_tol).j_star * (1 - 1e-13)
+    j_hi = o.j_star * (1 + 1e-13)
+    res = certify_p1(P1Problem.from_scenario(sc), gap=1e-5, time_limit_s=20,
+                     cross_check=False)
+    assert res.status == OPTIMAL and j_hi < 1.0
+    assert res.lower <= j_hi and res.upper >= j_lo and res.upper <= j_hi * (1 + 1e-5)
+    assert res.gap == pytest.approx((res.upper - res.lower) / res.upper, rel=1e-12)
+    assert 0.0 <= res.gap <= 1e-5
+    assert res.gain[0, 0] == pytest.approx(o.gain, abs=1e-3)
