@@ -85,3 +85,23 @@ def test_certificate_is_scale_invariant():
     assert res.gap == pytest.approx((res.upper - res.lower) / res.upper, rel=1e-12)
     assert 0.0 <= res.gap <= 1e-5
     assert res.gain[0, 0] == pytest.approx(o.gain, abs=1e-3)
+
+
+@pytest.mark.timeout(60)
+def test_a_null_input_column_leaves_the_scalar_optimum():
+    """B = [1, 0] with R = I: the second input acts on nothing, so P1c confines no ball of
+    gains (gain_radius inf: M'PM is singular) and the optimum is the one-input closed form
+    with K_2 = 0 (its input only costs)."""
+    from csc_analysis.bounds.global_model import gain_radius, reduced_data
+
+    sc1 = scenario(SCALAR)
+    ll = least_loss(sc1)
+    sc = scenario({**SCALAR, "plant.b": [[1.0, 0.0]], "weights.r": [[1.0, 0.0], [0.0, 1.0]]})
+    prob = P1Problem.from_scenario(sc)
+    assert gain_radius(reduced_data(prob, ll.eps_ref)) == np.inf
+    j_hi = scalar_optimum(sc1, ll.eps_ref).j_star * (1 + 1e-13)
+    j_lo = scalar_optimum(sc1, ll.eps_ref - ll.eps_tol).j_star * (1 - 1e-13)
+    res = certify_p1(prob, gap=1e-5, time_limit_s=20, cross_check=False)
+    assert res.status == OPTIMAL, res.reason
+    assert res.lower <= j_hi and res.upper >= j_lo and res.upper <= j_hi * (1 + 1e-5)
+    assert abs(res.gain[1, 0]) < 1e-2
