@@ -68,7 +68,8 @@ def test_result_record_gap_and_design_fields(scalar):
 @pytest.mark.timeout(60)
 def test_certificate_is_scale_invariant():
     """Initial state and box times 1e-3: the closed form's J* times 1e-6 and K* unchanged;
-    the certificate brackets it with the requested relative gap, reported as such."""
+    the certificate brackets it with the requested relative gap, reported as such, and its
+    convex cross-check stays below it."""
     sc1 = scenario(SCALAR)
     s = 1e-3
     sc = scenario({**SCALAR, "control.initial_state": [-50.0 * s],
@@ -79,8 +80,11 @@ def test_certificate_is_scale_invariant():
     j_lo = scalar_optimum(sc, ll.eps_ref - ll.eps_tol).j_star * (1 - 1e-13)
     j_hi = o.j_star * (1 + 1e-13)
     res = certify_p1(P1Problem.from_scenario(sc), gap=1e-5, time_limit_s=20,
-                     cross_check=False)
+                     cross_check=True)
     assert res.status == OPTIMAL and j_hi < 1.0
+    # the convex cross-check at that scale: below J* and below SCIP's lower end
+    assert res.checks["convex_status"] == "optimal" and not res.checks["below_convex_bound"]
+    assert res.checks["convex_lower_bound"] <= min(j_hi, res.lower * (1 + 1e-9))
     assert res.lower <= j_hi and res.upper >= j_lo and res.upper <= j_hi * (1 + 1e-5)
     assert res.gap == pytest.approx((res.upper - res.lower) / res.upper, rel=1e-12)
     assert 0.0 <= res.gap <= 1e-5
@@ -105,3 +109,75 @@ def test_a_null_input_column_leaves_the_scalar_optimum():
     assert res.status == OPTIMAL, res.reason
     assert res.lower <= j_hi and res.upper >= j_lo and res.upper <= j_hi * (1 + 1e-5)
     assert abs(res.gain[1, 0]) < 1e-2
+
+
+# ---------------------------------------------------------------- a solver that lies
+
+
+def _lying_scip(monkeypatch, *, status=None, dual_factor=1.0, sols=True):
+    """SCIP solves the model for real, then reports ``status`` (None: its own), its dual
+    bound times ``dual_factor`` and (``sols`` False) no solutions."""
+    real_build = go.build_model
+
+    class Lying:
+        def __init__(self, model):
+            self._model = model
+
+        def __getattr__(self, name):
+            return getattr(self._model, name)
+
+        def getStatus(self):
+            return status or self._model.getStatus()
+
+        def getDualbound(self):
+            return dual_factor * self._model.getDualbound()
+
+        def getSols(self):
+            return self._model.getSols() if sols else []
+
+    def lying(*a, **k):
+        sm = real_build(*a, **k)
+        sm.model = Lying(sm.model)
+        return sm
+
+    monkeypatch.setattr(go, "build_model", lying)
+
+
+@pytest.fixture(scope="module")
+def scalar_optimum_case():
+    sc = scenario(SCALAR)
+    ll = least_loss(sc)
+    opt = scalar_optimum(sc, ll.eps_ref)
+    lo = scalar_optimum(sc, ll.eps_ref - ll.eps_tol).j_star
+    return P1Problem.from_scenario(sc), opt, (lo * (1 - 1e-13), opt.j_star * (1 + 1e-13))
+
+
+@pytest.mark.timeout(60)
+def test_solver_claims_that_contradict_the_verified_design_are_errors(monkeypatch,
+                                                                      scalar_optimum_case):
+    """A dual bound 20 % above a verified design: error, both ends reported as they are;
+    "optimal" with no solution and no warm start: error without a design; "optimal" with
+    a dual bound at half of J* and only the warm start: error (the gap is not met);
+    "timelimit" likewise: a time-limited bracket [J*/2, the warm start's cost]."""
+    prob, opt, (j_lo, j_hi) = scalar_optimum_case
+    warm = np.array([[1.1 * opt.gain]])  # feasible (P1c's interval), not optimal
+    with monkeypatch.context() as m:
+        _lying_scip(m, dual_factor=1.2)
+        res = certify_p1(prob, gap=1e-5, cross_check=False)
+    assert res.status == ERROR and "not trusted" in res.reason and res.verified
+    assert res.lower == pytest.approx(1.2 * opt.j_star, rel=1e-4) and res.lower > res.upper
+    assert j_lo <= res.upper <= j_hi * (1 + 1e-5) and np.isnan(res.gap)
+    with monkeypatch.context() as m:
+        _lying_scip(m, status="optimal", sols=False)
+        res = certify_p1(prob, gap=1e-5, cross_check=False)
+    assert res.status == ERROR and "no candidate passed" in res.reason
+    assert res.gain is None and res.upper == np.inf and not res.verified
+    for st, want in (("optimal", ERROR), ("timelimit", TIME_LIMIT)):
+        with monkeypatch.context() as m:
+            _lying_scip(m, status=st, dual_factor=0.5, sols=False)
+            res = certify_p1(prob, gap=1e-5, cross_check=False, warm_start=warm)
+        assert res.status == want, (st, res.reason)
+        assert res.lower == pytest.approx(0.5 * opt.j_star, rel=1e-4) and res.lower < j_lo
+        assert res.upper > j_hi and res.gain[0, 0] == pytest.approx(warm[0, 0], rel=1e-9)
+        assert res.gap == pytest.approx((res.upper - res.lower) / res.upper, rel=1e-12)
+        assert ("gap" in res.reason) if want == ERROR else ("time limit" in res.reason)
