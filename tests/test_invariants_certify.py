@@ -19,7 +19,24 @@ from known_optima import SCALAR, least_loss, scalar_optimum, scenario
 
 from csc_analysis.bounds import global_opt as go
 from csc_analysis.bounds.global_opt import ERROR, INFEASIBLE, OPTIMAL, TIME_LIMIT, certify_p1
+from csc_analysis.bounds.loss_reduction import reachable_loss
 from csc_analysis.model.design import P1Problem
+
+
+@pytest.fixture(scope="module")
+def loss():
+    """The package's least-loss record of SCALAR's links (W_0, bits, the links: neither
+    rho, nor B, nor the box and the initial state enter), shared by the certificates."""
+    return reachable_loss(P1Problem.from_scenario(scenario(SCALAR)))
+
+
+@pytest.fixture(scope="module")
+def scalar_optimum_case():
+    sc = scenario(SCALAR)
+    ll = least_loss(sc)
+    opt = scalar_optimum(sc, ll.eps_ref)
+    lo = scalar_optimum(sc, ll.eps_ref - ll.eps_tol).j_star
+    return P1Problem.from_scenario(sc), opt, (lo * (1 - 1e-13), opt.j_star * (1 + 1e-13))
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +83,7 @@ def test_result_record_gap_and_design_fields(scalar):
 
 
 @pytest.mark.timeout(60)
-def test_certificate_is_scale_invariant():
+def test_certificate_is_scale_invariant(loss):
     """Initial state and box times 1e-3: the closed form's J* times 1e-6 and K* unchanged;
     the certificate brackets it with the requested relative gap, reported as such, and its
     convex cross-check stays below it."""
@@ -80,7 +97,7 @@ def test_certificate_is_scale_invariant():
     j_lo = scalar_optimum(sc, ll.eps_ref - ll.eps_tol).j_star * (1 - 1e-13)
     j_hi = o.j_star * (1 + 1e-13)
     res = certify_p1(P1Problem.from_scenario(sc), gap=1e-5, time_limit_s=20,
-                     cross_check=True)
+                     cross_check=True, loss=loss)
     assert res.status == OPTIMAL and j_hi < 1.0
     # the convex cross-check at that scale: below J* and below SCIP's lower end
     assert res.checks["convex_status"] == "optimal" and not res.checks["below_convex_bound"]
@@ -92,7 +109,7 @@ def test_certificate_is_scale_invariant():
 
 
 @pytest.mark.timeout(60)
-def test_a_null_input_column_leaves_the_scalar_optimum():
+def test_a_null_input_column_leaves_the_scalar_optimum(loss):
     """B = [1, 0] with R = I: the second input acts on nothing, so P1c confines no ball of
     gains (gain_radius inf: M'PM is singular) and the optimum is the one-input closed form
     with K_2 = 0 (its input only costs)."""
@@ -105,7 +122,7 @@ def test_a_null_input_column_leaves_the_scalar_optimum():
     assert gain_radius(reduced_data(prob, ll.eps_ref)) == np.inf
     j_hi = scalar_optimum(sc1, ll.eps_ref).j_star * (1 + 1e-13)
     j_lo = scalar_optimum(sc1, ll.eps_ref - ll.eps_tol).j_star * (1 - 1e-13)
-    res = certify_p1(prob, gap=1e-5, time_limit_s=20, cross_check=False)
+    res = certify_p1(prob, gap=1e-5, time_limit_s=20, cross_check=False, loss=loss)
     assert res.status == OPTIMAL, res.reason
     assert res.lower <= j_hi and res.upper >= j_lo and res.upper <= j_hi * (1 + 1e-5)
     assert abs(res.gain[1, 0]) < 1e-2
@@ -143,17 +160,10 @@ def _lying_scip(monkeypatch, *, status=None, dual_factor=1.0, sols=True):
     monkeypatch.setattr(go, "build_model", lying)
 
 
-@pytest.fixture(scope="module")
-def scalar_optimum_case():
-    sc = scenario(SCALAR)
-    ll = least_loss(sc)
-    opt = scalar_optimum(sc, ll.eps_ref)
-    lo = scalar_optimum(sc, ll.eps_ref - ll.eps_tol).j_star
-    return P1Problem.from_scenario(sc), opt, (lo * (1 - 1e-13), opt.j_star * (1 + 1e-13))
 
 
 @pytest.mark.timeout(60)
-def test_solver_claims_that_contradict_the_verified_design_are_errors(monkeypatch,
+def test_solver_claims_that_contradict_the_verified_design_are_errors(monkeypatch, loss,
                                                                       scalar_optimum_case):
     """A dual bound 20 % above a verified design: error, both ends reported as they are;
     "optimal" with no solution and no warm start: error without a design; "optimal" with
@@ -163,19 +173,20 @@ def test_solver_claims_that_contradict_the_verified_design_are_errors(monkeypatc
     warm = np.array([[1.1 * opt.gain]])  # feasible (P1c's interval), not optimal
     with monkeypatch.context() as m:
         _lying_scip(m, dual_factor=1.2)
-        res = certify_p1(prob, gap=1e-5, cross_check=False)
+        res = certify_p1(prob, gap=1e-5, cross_check=False, loss=loss)
     assert res.status == ERROR and "not trusted" in res.reason and res.verified
     assert res.lower == pytest.approx(1.2 * opt.j_star, rel=1e-4) and res.lower > res.upper
     assert j_lo <= res.upper <= j_hi * (1 + 1e-5) and np.isnan(res.gap)
     with monkeypatch.context() as m:
         _lying_scip(m, status="optimal", sols=False)
-        res = certify_p1(prob, gap=1e-5, cross_check=False)
+        res = certify_p1(prob, gap=1e-5, cross_check=False, loss=loss)
     assert res.status == ERROR and "no candidate passed" in res.reason
     assert res.gain is None and res.upper == np.inf and not res.verified
     for st, want in (("optimal", ERROR), ("timelimit", TIME_LIMIT)):
         with monkeypatch.context() as m:
             _lying_scip(m, status=st, dual_factor=0.5, sols=False)
-            res = certify_p1(prob, gap=1e-5, cross_check=False, warm_start=warm)
+            res = certify_p1(prob, gap=1e-5, cross_check=False, warm_start=warm,
+                             loss=loss)
         assert res.status == want, (st, res.reason)
         assert res.lower == pytest.approx(0.5 * opt.j_star, rel=1e-4) and res.lower < j_lo
         assert res.upper > j_hi and res.gain[0, 0] == pytest.approx(warm[0, 0], rel=1e-9)

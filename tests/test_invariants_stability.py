@@ -35,6 +35,7 @@ from known_optima import (
 from csc_analysis.bounds.gain_branch import gain_relaxation_bound
 from csc_analysis.bounds.global_opt import INFEASIBLE, OPTIMAL, certify_p1
 from csc_analysis.bounds.grid_certify import certify_grid
+from csc_analysis.bounds.loss_reduction import reachable_loss
 from csc_analysis.bounds.lower_bound import p1_lower_bound
 from csc_analysis.errors import InvalidArgumentError
 from csc_analysis.model.design import P1Problem, evaluate_designs
@@ -46,6 +47,13 @@ LOW_LOSS = {**SCALAR, "network.d_max_s": 0.15}  # eps ~ 0.26
 def low():
     sc = scenario(LOW_LOSS)
     return sc, least_loss(sc)
+
+
+@pytest.fixture(scope="module")
+def loss(low):
+    """The package's least-loss record of the plant: it depends on neither rho nor the
+    stability condition, so every certificate below shares it (certify_p1's ``loss``)."""
+    return reachable_loss(P1Problem.from_scenario(low[0]))
 
 
 def _case(sc, ll, stability, rho):
@@ -100,16 +108,17 @@ def test_closed_forms_are_the_models_numbers(low):
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize("name", ["ms_binds", "both_barely"] if FAST else
+@pytest.mark.parametrize("name", ["ms_binds"] if FAST else
                          ["ms_binds", "ms_inactive", "ms_barely", "both_binds", "both_barely"])
-def test_certify_brackets_the_closed_form(low, name):
+def test_certify_brackets_the_closed_form(low, loss, name):
     sc, ll = low
     stability, rho = _rho(name, sc, ll)
     prob, (j_lo, j_hi), opt = _case(sc, ll, stability, rho)
     # a warm start between K* and the vertex of J: cheaper than J*, and (where the exact
     # rate binds) it meets |a~ + b~K|^2 < rho but not the rate at the loss
     warm = np.array([[0.8 * opt.gain]])
-    res = certify_p1(prob, gap=1e-5, time_limit_s=20, cross_check=False, warm_start=warm)
+    res = certify_p1(prob, gap=1e-5, time_limit_s=20, cross_check=False, warm_start=warm,
+                     loss=loss)
     assert res.status == OPTIMAL and res.verified, res.reason
     assert res.lower <= j_hi and res.upper >= j_lo
     assert res.upper <= j_hi * (1 + 1e-5) and res.lower >= j_lo * (1 - 1e-5)
@@ -118,13 +127,13 @@ def test_certify_brackets_the_closed_form(low, name):
 
 
 @pytest.mark.timeout(60)
-def test_mean_square_thresholds(low):
+def test_mean_square_thresholds(low, loss):
     """Below eps_lower a~^2 the analytic floor decides (no solver); between it and the box
     threshold only the gain box excludes every gain: SCIP proves it."""
     sc, ll = low
     ms = scalar_stability_optimum(sc, ll.eps_ref, "mean_square")
     below, _, _ = _case(sc, ll, "mean_square", ms.floor * (1 - 1e-6))
-    res = certify_p1(below, cross_check=False)
+    res = certify_p1(below, cross_check=False, loss=loss)
     assert res.status == INFEASIBLE and res.solver_status == "not run", res.reason
     assert res.lower == np.inf and res.gain is None and "mean-square" in res.reason
     eps_lo = res.loss.eps_lower
@@ -136,26 +145,27 @@ def test_mean_square_thresholds(low):
     assert not np.isfinite(scalar_stability_optimum(
         sc.with_overrides({"control.rho": float(between.rho[0])}),
         ll.eps_ref - ll.eps_tol, "mean_square").j_star)
-    res = certify_p1(between, gap=1e-4, time_limit_s=20, cross_check=False)
+    res = certify_p1(between, gap=1e-4, time_limit_s=20, cross_check=False, loss=loss)
     assert res.status == INFEASIBLE and res.solver_status == "infeasible", res.reason
 
 
 @pytest.mark.timeout(60)
-def test_both_thresholds(low):
+def test_both_thresholds(low, loss):
     """``both`` below Theorem 4's floor: analytic, no solver; between the floor and the
     threshold (0.288 and 0.514): SCIP proves it."""
     sc, ll = low
     both = scalar_stability_optimum(sc, ll.eps_ref, "both")
     assert both.floor < both.threshold
     below, _, _ = _case(sc, ll, "both", both.floor * (1 - 1e-6))
-    res = certify_p1(below, cross_check=False)
+    res = certify_p1(below, cross_check=False, loss=loss)
     assert res.status == INFEASIBLE and res.solver_status == "not run", res.reason
     between, _, _ = _case(sc, ll, "both", 0.5 * (both.floor + both.threshold))
-    res = certify_p1(between, gap=1e-4, time_limit_s=20, cross_check=False)
+    res = certify_p1(between, gap=1e-4, time_limit_s=20, cross_check=False, loss=loss)
     assert res.status == INFEASIBLE and res.solver_status == "infeasible", res.reason
 
 
 @pytest.mark.timeout(60)
+@pytest.mark.skipif(FAST, reason="fast mode: test_known_optima's stored points cover the bounds")
 def test_lower_bounds_of_the_variants_stay_below_the_closed_form(low):
     """The convex relaxation (P1c dropped for mean_square, kept for both) and the gain
     branch (P1c only; it refuses mean_square) bound J* from below; pushed to a 1e-3 gap

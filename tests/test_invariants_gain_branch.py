@@ -1,0 +1,48 @@
+"""Invariants of ``bounds.gain_branch.gain_relaxation_bound`` that its own tests do not pin
+(issue 23, item 4: killers of the mutation run's survivors, ``benchmarks/README.md``).
+
+References: the one-state closed forms of ``tests/known_optima.py``; P1's scale invariance
+(initial state and quantizer box times s: J* times s^2, ``test_invariants_certify.py``).
+"""
+
+from __future__ import annotations
+
+import pytest
+from known_optima import SCALAR, least_loss, scalar_optimum, scenario
+
+from csc_analysis.bounds.gain_branch import TARGET, gain_relaxation_bound
+from csc_analysis.errors import InvalidArgumentError
+from csc_analysis.model.design import P1Problem
+
+
+def _bracket(sc):
+    ll = least_loss(sc)
+    return (scalar_optimum(sc, ll.eps_ref - ll.eps_tol).j_star * (1 - 1e-13),
+            scalar_optimum(sc, ll.eps_ref).j_star * (1 + 1e-13))
+
+
+@pytest.mark.timeout(60)
+def test_instance_of_a_batch_and_a_cost_below_one():
+    """A batch (rho 0.999, 0.9): the default instance is the first, ``instance=1`` the
+    second; each bound, pushed to a 1e-3 gap against its J*'s upper end, lies within it
+    below J*. The same at scale 1e-3 (J* ~ 0.05 < 1: the cutoff still applies)."""
+    scs = [scenario(SCALAR).with_overrides({"control.rho": r}) for r in (0.999, 0.9)]
+    batch = P1Problem.from_scenarios(scs)
+    for inst, sc in ((None, scs[0]), (1, scs[1])):
+        j_lo, j_hi = _bracket(sc)
+        kw = {} if inst is None else {"instance": inst}
+        gb = gain_relaxation_bound(batch, upper=j_hi, target_gap=1e-3, max_nodes=32, **kw)
+        assert gb.status == TARGET and j_lo * (1 - 1e-3) <= gb.value <= j_hi, (inst, gb)
+    s = 1e-3
+    small = scenario({**SCALAR, "control.initial_state": [-50.0 * s],
+                      "sensing.box_lower": [-100.0 * s], "sensing.box_upper": [100.0 * s]})
+    j_lo, j_hi = _bracket(small)
+    assert j_hi < 1.0
+    gb = gain_relaxation_bound(P1Problem.from_scenario(small), upper=j_hi, target_gap=1e-3,
+                               max_nodes=32)
+    assert gb.status == TARGET and j_lo * (1 - 1e-3) <= gb.value <= j_hi, gb
+
+
+def test_refuses_what_is_not_a_problem():
+    with pytest.raises(InvalidArgumentError, match="problem must be a P1Problem, got str"):
+        gain_relaxation_bound("P1")
