@@ -15,12 +15,12 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from known_optima import SCALAR, least_loss, scalar_optimum, scenario
+from known_optima import SCALAR, TWO_STATE, least_loss, scalar_optimum, scenario
 
 from csc_analysis.bounds import global_opt as go
 from csc_analysis.bounds.global_opt import ERROR, INFEASIBLE, OPTIMAL, TIME_LIMIT, certify_p1
 from csc_analysis.bounds.loss_reduction import reachable_loss
-from csc_analysis.model.design import P1Problem
+from csc_analysis.model.design import P1Problem, evaluate_designs
 
 
 @pytest.fixture(scope="module")
@@ -192,3 +192,63 @@ def test_solver_claims_that_contradict_the_verified_design_are_errors(monkeypatc
         assert res.upper > j_hi and res.gain[0, 0] == pytest.approx(warm[0, 0], rel=1e-9)
         assert res.gap == pytest.approx((res.upper - res.lower) / res.upper, rel=1e-12)
         assert ("gap" in res.reason) if want == ERROR else ("time limit" in res.reason)
+
+
+def _farthest_feasible_gain(prob, w_u, w_d):
+    """sup |K|_F over {K : Theorem 4's bound <= rho} for one input and two states, by the
+    model alone: the bound depends on K only through u = K X^ and s = |K|_F^2 (M'PM and
+    B~'B~ are scalars), as va + keep (2 g u + G u^2 + F_e(s) M'PM s), so its least value
+    at every s is at the same u* (bounded Brent at one s); the gains K = u* X^'/|X^|^2 +
+    c v' (v a unit vector orthogonal to X^, c^2 = s - u*^2/|X^|^2) then reach every s, and
+    the largest feasible s is bracketed by rounds of 31 points per evaluation."""
+    import scipy.optimize
+
+    x = prob.estimate[0]
+    xx = float(x @ x)
+    v = np.array([-x[1], x[0]]) / np.sqrt(xx)
+    rho = float(prob.rho[0])
+
+    def rates(u, s):
+        s = np.atleast_1d(np.asarray(s, float))
+        k = u * x / xx + np.sqrt(np.maximum(s - u * u / xx, 0.0))[:, None] * v
+        p = s.size
+        ev = evaluate_designs(prob, k.reshape(1, p, 1, 2), np.full((1, p), w_u),
+                              np.full((1, p), w_d))
+        return ev.rate_bound[0]
+
+    s0 = 1e6
+    h = np.sqrt(s0 * xx)
+    u_star = scipy.optimize.minimize_scalar(lambda u: float(rates(u, s0)[0]), bounds=(-h, h),
+                                            method="bounded", options={"xatol": 1e-12 * h}).x
+    lo, hi = u_star**2 / xx, s0
+    assert rates(u_star, lo)[0] <= rho < rates(u_star, hi)[0]
+    for _ in range(8):
+        fr = lo + (hi - lo) * np.arange(1, 32) / 32.0
+        ok = rates(u_star, fr) <= rho
+        bad = np.flatnonzero(~ok)
+        if bad.size:
+            lo, hi = (fr[bad[0] - 1] if bad[0] > 0 else lo), fr[bad[0]]
+        else:
+            lo = fr[-1]
+    return np.sqrt(lo), np.sqrt(hi)
+
+
+@pytest.mark.parametrize("a", [[[0.0, 1.0], [0.0, -0.5]], [[-5.0, 0.0], [0.0, -5.0]]])
+def test_gain_ball_holds_every_feasible_gain(a):
+    """``gain_radius`` against the farthest gain meeting P1c: never below it, and (one
+    input: M'PM and B~'B~ scalars, so the ball's inequalities are exact along the extreme
+    direction) within 1e-6 of it. A~ = 0.5 I has Tr(A~'A~) < 1, alpha < E_0: the ball of
+    max(E_0, alpha) + beta t_1 excluded feasible gains there (fixed in gain_radius)."""
+    from csc_analysis.bounds.global_model import gain_radius, reduced_data
+
+    sc = scenario({**TWO_STATE, "plant.a": a, "de.gain_bound": 1e4})
+    prob = P1Problem.from_scenario(sc)
+    ll = least_loss(sc)
+    w_d = sc.network.total_bandwidth_hz - ll.w_u
+    eps = float(evaluate_designs(prob, np.zeros((1, 1, 1, 2)), np.array([[ll.w_u]]),
+                                 np.array([[w_d]])).packet_loss[0, 0])
+    d = reduced_data(prob, eps)
+    far_lo, far_hi = _farthest_feasible_gain(prob, ll.w_u, w_d)
+    radius = gain_radius(d)
+    assert far_lo <= radius <= far_hi * (1 + 1e-6), (far_lo, radius, far_hi)
+    assert (d.alpha < d.e0) == (a[0][0] == -5.0)

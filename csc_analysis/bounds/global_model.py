@@ -32,8 +32,10 @@ written for the spatial branch and bound with the predicted states of ``P1f`` as
 Bounds given to the solver (:func:`gain_radius`, :func:`state_intervals`):
 
 * the gain box, intersected with the ball that P1c itself implies:
-  ``keep lambda_min(M'PM) |K|_F^2 (f_0 + beta lambda_min(B~'B~) |K|_F^2) <= rho|X|^2_P -
-  |A~X|^2_P + keep g'G^+g`` (``2g'u + u'Gu >= -g'G^+g``, ``F_e >= f_0``);
+  ``keep lambda_min(M'PM) |K|_F^2 (alpha + beta lambda_min(B~'B~) |K|_F^2) <= rho|X|^2_P -
+  |A~X|^2_P + keep g'G^+g`` (``2g'u + u'Gu >= -g'G^+g``, ``F_e >= alpha + beta t_1``) and,
+  derived, the same with ``E_0`` alone (``F_e >= E_0``): the smaller radius. (``max(E_0,
+  alpha) + beta t_1`` is no lower bound of F_e where E_0 > alpha.)
 * interval bounds on every predicted state and input, propagated through
   ``x_{t+1} = (A~ + keep B~ K) x_t`` by interval arithmetic over that gain box.
 """
@@ -142,8 +144,15 @@ def gain_radius(d: ReducedData) -> float:
     if rhs <= 0:
         return 0.0
     a2 = d.keep * lam_m * d.beta * lam_b
-    a1 = d.keep * lam_m * fe_floor(d)
-    t = rhs / a1 if a2 <= 0 else (-a1 + np.sqrt(a1 * a1 + 4 * a2 * rhs)) / (2 * a2)
+    # F_e >= alpha + beta t_1 and (derived) F_e >= E_0, each alone: max(E_0, alpha) + beta t_1
+    # is no lower bound of F_e = max(E_0, alpha + beta t_1) where E_0 > alpha
+    a1 = d.keep * lam_m * d.alpha
+    if a2 > 0:
+        t = (-a1 + np.sqrt(a1 * a1 + 4 * a2 * rhs)) / (2 * a2)
+    else:
+        t = rhs / a1 if a1 > 0 else float("inf")
+    if d.derived:
+        t = min(t, rhs / (d.keep * lam_m * d.e0))
     return float(np.sqrt(t) * (1 + 1e-9))
 
 
