@@ -222,7 +222,7 @@ def _farthest_feasible_gain(prob, w_u, w_d):
                                             method="bounded", options={"xatol": 1e-12 * h}).x
     lo, hi = u_star**2 / xx, s0
     assert rates(u_star, lo)[0] <= rho < rates(u_star, hi)[0]
-    for _ in range(8):
+    for _ in range(12):  # s to ~1e-12 relative: finer than gain_radius's 1e-9 margin
         fr = lo + (hi - lo) * np.arange(1, 32) / 32.0
         ok = rates(u_star, fr) <= rho
         bad = np.flatnonzero(~ok)
@@ -233,15 +233,19 @@ def _farthest_feasible_gain(prob, w_u, w_d):
     return np.sqrt(lo), np.sqrt(hi)
 
 
-@pytest.mark.parametrize("a", [[[0.0, 1.0], [0.0, -0.5]], [[-5.0, 0.0], [0.0, -5.0]]])
-def test_gain_ball_holds_every_feasible_gain(a):
+@pytest.mark.parametrize(("a", "d_max"), [([[0.0, 1.0], [0.0, -0.5]], 0.1),
+                                          ([[-5.0, 0.0], [0.0, -5.0]], 0.1),
+                                          ([[-5.0, 0.0], [0.0, -5.0]], 1.2)])
+def test_gain_ball_holds_every_feasible_gain(a, d_max):
     """``gain_radius`` against the farthest gain meeting P1c: never below it, and (one
     input: M'PM and B~'B~ scalars, so the ball's inequalities are exact along the extreme
     direction) within 1e-6 of it. A~ = 0.5 I has Tr(A~'A~) < 1, alpha < E_0: the ball of
-    max(E_0, alpha) + beta t_1 excluded feasible gains there (fixed in gain_radius)."""
+    max(E_0, alpha) + beta t_1 excluded feasible gains there (fixed in gain_radius); at
+    D_c,max = 1.2 s the loss is ~2e-8, beta with it, and F_e >= E_0 gives the radius."""
     from csc_analysis.bounds.global_model import gain_radius, reduced_data
 
-    sc = scenario({**TWO_STATE, "plant.a": a, "de.gain_bound": 1e4})
+    sc = scenario({**TWO_STATE, "plant.a": a, "de.gain_bound": 1e4,
+                   "network.d_max_s": d_max})
     prob = P1Problem.from_scenario(sc)
     ll = least_loss(sc)
     w_d = sc.network.total_bandwidth_hz - ll.w_u
