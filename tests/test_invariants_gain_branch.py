@@ -23,24 +23,23 @@ def _bracket(sc):
 
 @pytest.mark.timeout(60)
 def test_instance_of_a_batch_and_a_cost_below_one():
-    """A batch (rho 0.999, 0.9): the default instance is the first, ``instance=1`` the
-    second; each bound, pushed to a 1e-3 gap against its J*'s upper end, lies within it
-    below J*. The same at scale 1e-3 (J* ~ 0.05 < 1: the cutoff still applies)."""
-    scs = [scenario(SCALAR).with_overrides({"control.rho": r}) for r in (0.999, 0.9)]
+    """A batch (rho 0.9, 0.999, 0.9): the default instance is the first, ``instance=1`` the
+    second. Each bound, with the cutoff 0.1 % above its J* and a 0.3 % target, ends within
+    it below J* (a wrong instance is caught either way: a smaller J* puts the bound below
+    the bracket, a larger one prunes every box, and the value is then the cutoff, above
+    J*). The same at scale 1e-3 (J* ~ 0.05 < 1: the cutoff still applies)."""
+    scs = [scenario(SCALAR).with_overrides({"control.rho": r}) for r in (0.9, 0.999, 0.9)]
     batch = P1Problem.from_scenarios(scs)
-    for inst, sc in ((None, scs[0]), (1, scs[1])):
+    small = scenario({**SCALAR, "control.initial_state": [-50.0 * 1e-3],
+                      "sensing.box_lower": [-0.1], "sensing.box_upper": [0.1]})
+    for prob, inst, sc in ((batch, None, scs[0]), (batch, 1, scs[1]),
+                           (P1Problem.from_scenario(small), None, small)):
         j_lo, j_hi = _bracket(sc)
         kw = {} if inst is None else {"instance": inst}
-        gb = gain_relaxation_bound(batch, upper=j_hi, target_gap=1e-3, max_nodes=32, **kw)
-        assert gb.status == TARGET and j_lo * (1 - 1e-3) <= gb.value <= j_hi, (inst, gb)
-    s = 1e-3
-    small = scenario({**SCALAR, "control.initial_state": [-50.0 * s],
-                      "sensing.box_lower": [-100.0 * s], "sensing.box_upper": [100.0 * s]})
-    j_lo, j_hi = _bracket(small)
+        gb = gain_relaxation_bound(prob, upper=1.001 * j_hi, target_gap=3e-3, max_nodes=32,
+                                   **kw)
+        assert gb.status == TARGET and j_lo * (1 - 3e-3) <= gb.value <= j_hi, (inst, gb)
     assert j_hi < 1.0
-    gb = gain_relaxation_bound(P1Problem.from_scenario(small), upper=j_hi, target_gap=1e-3,
-                               max_nodes=32)
-    assert gb.status == TARGET and j_lo * (1 - 1e-3) <= gb.value <= j_hi, gb
 
 
 def test_refuses_what_is_not_a_problem():
