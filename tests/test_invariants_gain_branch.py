@@ -10,7 +10,7 @@ from __future__ import annotations
 import pytest
 from known_optima import SCALAR, least_loss, scalar_optimum, scenario
 
-from csc_analysis.bounds.gain_branch import TARGET, gain_relaxation_bound
+from csc_analysis.bounds.gain_branch import ROOT_ONLY, TARGET, gain_relaxation_bound
 from csc_analysis.errors import InvalidArgumentError
 from csc_analysis.model.design import P1Problem
 
@@ -23,12 +23,13 @@ def _bracket(sc):
 
 @pytest.mark.timeout(60)
 def test_instance_of_a_batch_and_a_cost_below_one():
-    """A batch (rho 0.9, 0.999, 0.9): the default instance is the first, ``instance=1`` the
+    """A batch (rho 0.9, 0.999): the default instance is the first, ``instance=1`` the
     second. Each bound, with the cutoff 0.1 % above its J* and a 0.3 % target, ends within
     it below J* (a wrong instance is caught either way: a smaller J* puts the bound below
     the bracket, a larger one prunes every box, and the value is then the cutoff, above
-    J*). The same at scale 1e-3 (J* ~ 0.05 < 1: the cutoff still applies)."""
-    scs = [scenario(SCALAR).with_overrides({"control.rho": r}) for r in (0.9, 0.999, 0.9)]
+    J*). The same at scale 1e-3 (J* ~ 0.05 < 1: the cutoff still applies). Without an
+    upper bound: the root relaxation alone, below J*."""
+    scs = [scenario(SCALAR).with_overrides({"control.rho": r}) for r in (0.9, 0.999)]
     batch = P1Problem.from_scenarios(scs)
     small = scenario({**SCALAR, "control.initial_state": [-50.0 * 1e-3],
                       "sensing.box_lower": [-0.1], "sensing.box_upper": [0.1]})
@@ -40,6 +41,9 @@ def test_instance_of_a_batch_and_a_cost_below_one():
                                    **kw)
         assert gb.status == TARGET and j_lo * (1 - 3e-3) <= gb.value <= j_hi, (inst, gb)
     assert j_hi < 1.0
+    root = gain_relaxation_bound(batch, instance=1)
+    j_lo, j_hi = _bracket(scs[1])
+    assert root.status == ROOT_ONLY and root.value <= j_hi and root.upper == float("inf")
 
 
 def test_refuses_what_is_not_a_problem():
