@@ -45,7 +45,10 @@ MODULES = ["csc_analysis/bounds/global_opt.py", "csc_analysis/bounds/global_mode
 #: with them a survivor of certify_p1 costs minutes on a loaded machine)
 TESTS = ["tests/test_certificate_threshold.py", "tests/test_known_optima.py",
          "tests/test_fleet_exact.py", "tests/test_fleet_allocate.py",
-         "tests/test_fleet_reduce.py"]
+         "tests/test_fleet_reduce.py",
+         # the killers of the earlier runs' survivors (about 8 s together in fast mode)
+         "tests/test_invariants_certify.py", "tests/test_invariants_stability.py",
+         "tests/test_invariants_gain_branch.py"]
 #: the fast tests of test_bounds_gain_branch.py (about 7 s in fast mode; the Table II and
 #: grid-point tests, 37 s and 9 s, stay out): without them most mutants of
 #: gain_relaxation_bound are reached only by the known-optima tests
