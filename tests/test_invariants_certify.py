@@ -6,7 +6,12 @@ lower) / upper``; no gap without both ends), the closed-form exact rate of a sca
 and P1's scale invariance: with the initial state and the quantizer box multiplied by s,
 the quantized estimate, E_0, X_M'X_M (hence F_e) scale by s^2 and every ratio of Theorem 4
 is unchanged, so K* is the same and J* scales by s^2 (``tests/known_optima.py`` closed
-forms at both scales, checked here).
+forms at both scales, checked here); the farthest gain that meets P1c, found with the
+model's own Theorem 4 bound (one input: exact along the extreme direction), for the ball
+``gain_radius`` hands to SCIP and the gain branch.
+
+Found by it and fixed: ``gain_radius`` used max(E_0, alpha) + beta t_1 as a lower bound of
+F_e, which it is not where E_0 > alpha (Tr(A~'A~) < 1): the ball excluded feasible gains.
 """
 
 from __future__ import annotations
