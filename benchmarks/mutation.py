@@ -156,10 +156,9 @@ def main(argv=None) -> int:
         # re-runs every mutant named on its command line, and loads the coverage ("stats")
         # of the selected tests from the scratch directory after the first run
         for name in order:
-            left = None if deadline is None else deadline - time.time()
-            if left is not None and left <= 0:
+            if deadline is not None and deadline <= time.time():
                 break
-            res = results(work) if (work / "mutants").exists() else {}
+            res = results(work) if (work / "mutants").exists() else {}  # a minute or two
             pats = [re.compile("^" + re.escape(g).replace(r"\*", ".*") + "$")
                     for g in known[name]]
             mine = [k for k in res if any(p.match(k) for p in pats)]
@@ -175,7 +174,7 @@ def main(argv=None) -> int:
                                     cwd=work, env=env, stdout=log, stderr=subprocess.STDOUT,
                                     start_new_session=True)  # mutmut and its forks: a group
             try:
-                proc.wait(timeout=left)
+                proc.wait(timeout=None if deadline is None else max(deadline - time.time(), 1))
             except subprocess.TimeoutExpired:
                 os.killpg(proc.pid, signal.SIGTERM)  # mutmut keeps every finished result
                 proc.wait()
