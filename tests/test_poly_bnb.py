@@ -222,7 +222,7 @@ def test_grid_line_with_auto(monkeypatch):
 @pytest.mark.timeout(60)
 def test_cli_certify_solver_bnb(capsys):
     """``csc certify --solver bnb --json``: optimal at Table II, J* bracketed, the solver
-    named; with ``--stability both`` one line on stderr and exit 2."""
+    named; with ``--stability mean_square`` (no P1c) one line on stderr and exit 2."""
     import json
 
     from csc_analysis.cli import main
@@ -233,6 +233,6 @@ def test_cli_certify_solver_bnb(capsys):
     assert rc == 0 and out["status"] == OPTIMAL and out["verified"]
     assert out["lower_bound"] <= j_star["upper"] and out["upper_bound"] >= j_star["lower"]
     assert out["solver"] == pb.SOLVER_NAME and out["checks"]["bnb"]["boxes"] > 0
-    rc = main(["certify", "--solver", "bnb", "--stability", "both"])
+    rc = main(["certify", "--solver", "bnb", "--stability", "mean_square"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "theorem4" in err[0]
