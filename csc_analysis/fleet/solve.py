@@ -29,7 +29,7 @@ Pipeline (each step's facts are derived in its module):
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -72,6 +72,14 @@ class SolveOptions:
     #: marginal loops is a larger share of the total; the cost per loop is the same)
     graded_small: tuple[int, int] | None = (100, 240)
     loss_points: int = 512      # loss grid of the cost tables
+    #: after the last pass, fleets of at most ``response_loops`` loops whose certified gap
+    #: is above ``response_gap`` get up to ``response_passes`` passes of a graded grid
+    #: ``response_grid`` = (points, half-width in ln W) around each dual best response
+    #: that sits off its loop's allocation
+    response_passes: int = 3
+    response_gap: float = 8e-5
+    response_loops: int = 200
+    response_grid: tuple[int, float] = (40, 0.25)
     gap_tol: float = 1e-2       # status "optimal" when the certified relative gap is below
     chunk: int = 2000           # loops per chunk (at most; smaller on Dask for balance)
     #: Theorem 1's capacity: "exact" (default; a fleet goes beyond the closed form's
@@ -310,6 +318,40 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
             cc = refined
             alloc = allocate(cc, w0, evaluate=evaluate, gap_tol=opt.gap_tol, convex=convex,
                              fallback=j == len(passes) - 1)
+        # where a loop's dual best response sits off its allocation, the step bound loses
+        # the price times the width of the response's segment, far from the graded grid:
+        # small fleets (where one loop's share of the gap is not averaged away) grade a
+        # grid around each such response and allocate again
+        responses = 0
+        for _ in range(opt.response_passes if cost == "loss_aware" and passes else 0):
+            if alloc.gap <= opt.response_gap or fleet.n_loops > opt.response_loops:
+                break
+            s_lo, s_hi = alloc.extra["dual_segment"]
+            off = ~((s_lo < alloc.w) & (alloc.w <= s_hi))
+            if not off.any():
+                break
+            mid = np.where(s_lo > 0, np.sqrt(np.maximum(s_lo, 1e-300) * s_hi), s_hi)
+            centre = np.where(off, mid, alloc.w)
+            refined = ChunkedCurves(ex, ex.keep(refine_chunk, [
+                (fleet.take(c), tables, h, centre[c], s_lo[c], s_hi[c],
+                 opt.response_grid[0], opt.response_grid[1], opt.variant, True)
+                for c, h in zip(idx, cc.handles, strict=True)]), sizes)
+            cc.release()
+            cc = refined
+            again = allocate(cc, w0, evaluate=evaluate, gap_tol=opt.gap_tol, convex=convex,
+                             fallback=True)
+            responses += 1
+            if again.upper <= alloc.upper or again.lower > alloc.lower:
+                # the curves only gained points: the new lower bound is valid, and the
+                # better of the two allocations is kept (with the larger lower bound)
+                keep = again if again.upper <= alloc.upper else alloc
+                alloc = Allocation(keep.w, keep.cost, keep.upper,
+                                   min(max(again.lower, alloc.lower), keep.upper),
+                                   0.0, again.dual_price, again.history, keep.method,
+                                   again.extra)
+                alloc = replace(alloc, gap=(alloc.upper - alloc.lower) / alloc.upper
+                                if alloc.upper > 0 else 0.0)
+        alloc.extra["response_passes"] = responses
         curves = cc.gather()   # for the result only (after the allocation)
         cc.release()
         if cost == "loss_aware":

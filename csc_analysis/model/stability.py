@@ -254,8 +254,9 @@ def rate_exceeds_on_box(a_tilde, b_tilde, center, halfwidth, losses, cap: float,
         coordinates ``K = K_c + T z``, T orthogonal, has ``|K - K_c|_F <= |h_z|_F``).
     s : optional PSD matrices ``S`` (boxes, n, n) or (n, n) to use instead of the Perron
         eigenmatrix (any PSD ``S != 0`` is valid; e.g. one that maximises the least
-        eigenvalue of ``T_{K_c}(S) - cap S``, :func:`csc_analysis.bounds.mean_square.
-        separating_matrix`, where the Perron matrix is near-singular).
+        eigenvalue of ``T_{K_c}(S) - cap S``,
+        :class:`csc_analysis.bounds.mean_square.SeparatingMatrix`, where the Perron matrix is
+        near-singular).
 
     Returns
     -------
