@@ -322,13 +322,16 @@ def scenario_variant(scenarios, requested: str = "auto", w_u=None, w_d=None,
     where = "the even split W_0/2" if w_u is None and w_d is None else "the given bandwidths"
     w_u = half if w_u is None else np.broadcast_to(np.asarray(w_u, float), half.shape)
     w_d = half if w_d is None else np.broadcast_to(np.asarray(w_d, float), half.shape)
-    checks = []
-    for side, w in (("uplink", w_u), ("downlink", w_d)):
-        links = [getattr(s, side).params for s in scs]
-        checks.append((w, LinkParams(theta=np.array([lk.theta for lk in links], float),
-                                     snr_linear=np.array([lk.snr_linear for lk in links], float),
-                                     beta=np.array([lk.beta for lk in links], float))))
+    checks = [(w_u, _stacked_link(scs, "uplink")), (w_d, _stacked_link(scs, "downlink"))]
     return choose_variant(requested, checks, tolerance, where)
+
+
+def _stacked_link(scenarios, side: str) -> LinkParams:
+    """One :class:`LinkParams` with a field array over the scenarios' ``side`` link."""
+    links = [getattr(s, side).params for s in scenarios]
+    return LinkParams(theta=np.array([lk.theta for lk in links], float),
+                      snr_linear=np.array([lk.snr_linear for lk in links], float),
+                      beta=np.array([lk.beta for lk in links], float))
 
 
 def design_capacity_error(scenarios, w_u, w_d, variant: str = "derived") -> np.ndarray:
@@ -338,10 +341,6 @@ def design_capacity_error(scenarios, w_u, w_d, variant: str = "derived") -> np.n
     scs = [scenarios] if hasattr(scenarios, "uplink") else list(scenarios)
     out = np.zeros(len(scs))
     for side, w in (("uplink", w_u), ("downlink", w_d)):
-        links = [getattr(s, side).params for s in scs]
-        lk = LinkParams(theta=np.array([x.theta for x in links], float),
-                        snr_linear=np.array([x.snr_linear for x in links], float),
-                        beta=np.array([x.beta for x in links], float))
-        out = np.fmax(out, closed_form_error(np.asarray(w, float), lk,
+        out = np.fmax(out, closed_form_error(np.asarray(w, float), _stacked_link(scs, side),
                                              "derived" if variant == "exact" else variant))
     return out
