@@ -72,6 +72,20 @@ TWO_STATE = {"plant.a": [[0.0, 1.0], [0.0, -0.5]], "plant.b": [[0.0], [1.0]],
 THREE_STATE = {"control.horizon": 2}
 
 
+def full_operator_rate(a, b, k, eps) -> np.ndarray:
+    """Exact mean-square rate r(T_K(eps)) from the full n^2 x n^2 operator
+    ``eps A(x)A + (1-eps) A_c(x)A_c`` (``A_c = A + B K``), built here with Kronecker products
+    (not the package's symmetric restriction); gains k (..., m, n), eps broadcasting."""
+    ac = a + np.einsum("ij,...jk->...ik", b, np.asarray(k, float))
+    n = a.shape[0]
+
+    def kron(x):
+        return np.einsum("...ij,...kl->...ikjl", x, x).reshape((*x.shape[:-2], n * n, n * n))
+
+    e = np.asarray(eps, float)[..., None, None]
+    return np.abs(np.linalg.eigvals(e * kron(a) + (1 - e) * kron(ac))).max(axis=-1)
+
+
 def scenario(over: dict | None = None):
     """The Table II preset with ``over`` applied."""
     return preset("table2").with_overrides(over) if over else preset("table2")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from known_optima import full_operator_rate
 
 from csc_analysis.bounds.mean_square import SeparatingMatrix
 from csc_analysis.bounds.ms_discard import MeanSquareDiscard
@@ -27,15 +28,6 @@ def plant():
     return sc.plant.a_tilde, sc.plant.b_tilde
 
 
-def _kron_rate(a, b, k, eps):
-    ac = a + np.einsum("ij,...jk->...ik", b, np.asarray(k, float))
-    n = a.shape[0]
-    kr = lambda x: np.einsum("...ij,...kl->...ikjl", x, x).reshape(  # noqa: E731
-        (*x.shape[:-2], n * n, n * n))
-    e = np.asarray(eps, float)[..., None, None]
-    return np.abs(np.linalg.eigvals(e * kr(a) + (1 - e) * kr(ac))).max(axis=-1)
-
-
 def _image(a, b, k, eps, s):
     ac = a + b @ k
     return eps * a @ s @ a.T + (1 - eps) * ac @ s @ ac.T
@@ -48,7 +40,7 @@ def test_separating_matrix_has_the_margin_it_claims(plant):
     assert np.linalg.eigvalsh(s)[0] >= 0 and abs(np.trace(s) - 1) < 1e-6
     least = np.linalg.eigvalsh(_image(a, b, K_SHEET, EPS, s) - 0.999 * s)[0]
     assert t > 0 and least == pytest.approx(t, rel=1e-3, abs=1e-8)
-    assert _kron_rate(a, b, K_SHEET, EPS) > 0.999  # consistent: the margin proves r > 0.999
+    assert full_operator_rate(a, b, K_SHEET, EPS) > 0.999  # consistent: the margin proves r > 0.999
 
 
 @pytest.mark.timeout(60)
@@ -57,7 +49,7 @@ def test_no_separating_matrix_below_the_rate(plant):
     SDP's optimum is <= 0 there."""
     a, b = plant
     k = np.array([[2.0, 3.0, 0.5]])
-    r = _kron_rate(a, b, k, 0.2)
+    r = full_operator_rate(a, b, k, 0.2)
     _, t = SeparatingMatrix(3)(a, b, k, 0.2, r * 1.01)
     assert t <= 1e-9
 
@@ -93,7 +85,7 @@ def test_discards_are_sound_against_the_full_operator(plant):
     units = np.concatenate([np.array(np.meshgrid(*[[-1, 1]] * 3)).reshape(3, -1).T,
                             rng.uniform(-1, 1, (24, 3))])
     k = kc[drop][:, None] + h * units[None, :, None, :]
-    assert np.all(_kron_rate(a, b, k, EPS) > 0.999)
+    assert np.all(full_operator_rate(a, b, k, EPS) > 0.999)
 
 
 @pytest.mark.timeout(60)
@@ -104,13 +96,13 @@ def test_boxes_straddling_the_boundary_are_kept(plant):
     rng = np.random.default_rng(2)
     k_both = np.array([[0.1523, 0.0611, -0.0947]])  # J*(both)'s gain: rate 0.999
     kc = k_both[None] + rng.uniform(-0.02, 0.02, (4000, 1, 3))
-    r = _kron_rate(a, b, kc, EPS)
+    r = full_operator_rate(a, b, kc, EPS)
     kc = kc[(r > 0.999) & (r < 1.002)][:60]
     h = 0.004
     units = np.concatenate([np.array(np.meshgrid(*[[-1, 1]] * 3)).reshape(3, -1).T,
                             rng.uniform(-1, 1, (24, 3))])
     pts = kc[:, None] + h * units[None, :, None, :]
-    straddle = np.any(_kron_rate(a, b, pts, EPS) <= 0.999, axis=1)
+    straddle = np.any(full_operator_rate(a, b, pts, EPS) <= 0.999, axis=1)
     assert straddle.sum() >= 10
     disc = MeanSquareDiscard(a, b, EPS, 0.999, per_round=60)
     drop, und = disc(kc.reshape(kc.shape[0], -1), np.full(kc.shape[0], np.sqrt(3) * h))

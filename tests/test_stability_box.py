@@ -12,20 +12,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from known_optima import full_operator_rate
 
 from csc_analysis.errors import InvalidArgumentError
 from csc_analysis.model.stability import rate_exceeds_on_box
 from csc_analysis.scenario import table2
-
-
-def _kron_rate(a, b, k, eps):
-    """Spectral radius of eps A(x)A + (1-eps) A_c(x)A_c for gains k (..., m, n)."""
-    ac = a + np.einsum("ij,...jk->...ik", b, np.asarray(k, float))
-    n = a.shape[0]
-    kr = lambda x: np.einsum("...ij,...kl->...ikjl", x, x).reshape(  # noqa: E731
-        (*x.shape[:-2], n * n, n * n))
-    e = np.asarray(eps, float)[..., None, None]
-    return np.abs(np.linalg.eigvals(e * kr(a) + (1 - e) * kr(ac))).max(axis=-1)
 
 
 def test_scalar_loop_is_proved_exactly_where_the_bound_says_and_never_wrongly():
@@ -60,7 +51,7 @@ def test_table2_boxes_are_sound_against_the_full_operator():
     idx = np.flatnonzero(got)
     k = kc[idx][:, None] + h[idx][:, None] * units[None, :, None, :]
     for eps in (lo, hi, rng.uniform(lo, hi, k.shape[:2])):  # both ends and inside
-        assert np.all(_kron_rate(a, b, k, eps) > cap)
+        assert np.all(full_operator_rate(a, b, k, eps) > cap)
 
 
 def test_a_box_holding_a_gain_below_the_cap_is_never_proved():
@@ -68,7 +59,7 @@ def test_a_box_holding_a_gain_below_the_cap_is_never_proved():
     a, b = sc.plant.a_tilde, sc.plant.b_tilde
     rng = np.random.default_rng(3)
     kc = rng.uniform(-3.0, 3.0, (400, 1, 3))
-    rates = _kron_rate(a, b, kc, 0.2)
+    rates = full_operator_rate(a, b, kc, 0.2)
     cap = float(np.quantile(rates, 0.5))
     got0 = rate_exceeds_on_box(a, b, kc, np.zeros(kc.shape), (0.2, 0.2), cap)
     assert not np.any(got0 & (rates <= cap))
