@@ -623,15 +623,12 @@ def branch_and_bound(gp: GainProblem, *, gap: float = 1e-3, max_boxes: int = 2_0
         else:
             capb = np.full(c.shape[0], -np.inf)
         bb = box_bounds(gp, c, h)
-        if discard is not None:
-            lb0 = np.maximum(np.maximum(bb.lower, parent), capb)
-            drop, undecided = discard(c, np.sqrt(np.sum(h * h, axis=1)), lb0, best)
-            bb = replace(bb, lower=np.where(drop, np.inf, bb.lower),
-                         centre_ok=bb.centre_ok & ~drop & ~undecided,
-                         share=np.where(undecided[:, None], h, bb.share))
         lb = np.maximum(np.maximum(bb.lower, parent), capb)
         if discard is not None:
-            lb = np.where(np.isfinite(bb.lower), lb, np.inf)
+            drop, undecided = discard(c, np.sqrt(np.sum(h * h, axis=1)), lb, best)
+            lb = np.where(drop, np.inf, lb)
+            bb = replace(bb, centre_ok=bb.centre_ok & ~drop & ~undecided,
+                         share=np.where(undecided[:, None], h, bb.share))
         ok = bb.centre_ok & np.isfinite(bb.centre_cost)
         if ok.any():
             i = int(np.argmin(np.where(ok, bb.centre_cost, np.inf)))
