@@ -48,10 +48,10 @@ def test_both_bracket_at_table2_holds_the_optimum(table2_loss):
     assert res.gap <= 5e-3
 
 
-@pytest.mark.skipif(FAST, reason="slow (~30 CPU s): the fast test above brackets J*(both)")
+@pytest.mark.skipif(FAST, reason="slow (~70 CPU s): the fast test above brackets J*(both)")
 @pytest.mark.timeout(300)
 def test_both_lower_end_rises_above_p1s_optimum_at_table2(table2_loss):
-    """Convergence costs +0.13 % at Table II: a bracket to 2.5e-3 whose lower end stays
+    """Convergence costs +0.13 % at Table II: a bracket to 1.25e-3 whose lower end stays
     below J*(both) and, thanks to the discard, above J*(P1) less the gap's share."""
     from csc_analysis.bounds.poly_bnb import certify_bnb
 
