@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 from conftest import FAST
 from known_optima import SCALAR, least_loss, scalar_optimum, scenario
+from solver_doubles import misreporting_scip
 
-from csc_analysis.bounds import global_opt as go
 from csc_analysis.bounds.gain_branch import gain_relaxation_bound
 from csc_analysis.bounds.global_model import rate_floor, reduced_data
 from csc_analysis.bounds.global_opt import ERROR, INFEASIBLE, OPTIMAL, certify_p1
@@ -106,27 +106,7 @@ def test_just_above_the_threshold_is_feasible_with_the_known_optimum(plant):
 
 def _lying_scip(monkeypatch):
     """Every SCIP model reports "infeasible" without solving (a wrong solver claim)."""
-    real_build = go.build_model
-
-    class Lying:
-        def __init__(self, model):
-            self._model = model
-
-        def __getattr__(self, name):
-            return getattr(self._model, name)
-
-        def optimize(self):
-            return None
-
-        def getStatus(self):
-            return "infeasible"
-
-    def lying(*a, **k):
-        sm = real_build(*a, **k)
-        sm.model = Lying(sm.model)
-        return sm
-
-    monkeypatch.setattr(go, "build_model", lying)
+    misreporting_scip(monkeypatch, status="infeasible", solve=False)
 
 
 @pytest.mark.timeout(30)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from solver_doubles import misreporting_scip
 
 from csc_analysis.cli import main
 
@@ -291,29 +292,7 @@ def test_time_limit_bounds_the_whole_certificate_at_tiny_d_max():
 
 
 def _patched_scip(monkeypatch, *, status=None, dual_factor=None):
-    from csc_analysis.bounds import global_opt as go
-
-    real_build = go.build_model
-
-    class Patched:
-        def __init__(self, model):
-            self._model = model
-
-        def __getattr__(self, name):
-            return getattr(self._model, name)
-
-        def getStatus(self):
-            return status or self._model.getStatus()
-
-        def getDualbound(self):
-            return self._model.getDualbound() * (dual_factor or 1.0)
-
-    def build(*a, **k):
-        sm = real_build(*a, **k)
-        sm.model = Patched(sm.model)
-        return sm
-
-    monkeypatch.setattr(go, "build_model", build)
+    misreporting_scip(monkeypatch, status=status, dual_factor=dual_factor or 1.0)
 
 
 @pytest.mark.timeout(90)

@@ -21,6 +21,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 from known_optima import SCALAR, TWO_STATE, least_loss, scalar_optimum, scenario
+from solver_doubles import misreporting_scip
 
 from csc_analysis.bounds import global_opt as go
 from csc_analysis.bounds.global_opt import ERROR, INFEASIBLE, OPTIMAL, TIME_LIMIT, certify_p1
@@ -139,30 +140,7 @@ def test_a_null_input_column_leaves_the_scalar_optimum(loss):
 def _lying_scip(monkeypatch, *, status=None, dual_factor=1.0, sols=True):
     """SCIP solves the model for real, then reports ``status`` (None: its own), its dual
     bound times ``dual_factor`` and (``sols`` False) no solutions."""
-    real_build = go.build_model
-
-    class Lying:
-        def __init__(self, model):
-            self._model = model
-
-        def __getattr__(self, name):
-            return getattr(self._model, name)
-
-        def getStatus(self):
-            return status or self._model.getStatus()
-
-        def getDualbound(self):
-            return dual_factor * self._model.getDualbound()
-
-        def getSols(self):
-            return self._model.getSols() if sols else []
-
-    def lying(*a, **k):
-        sm = real_build(*a, **k)
-        sm.model = Lying(sm.model)
-        return sm
-
-    monkeypatch.setattr(go, "build_model", lying)
+    misreporting_scip(monkeypatch, status=status, dual_factor=dual_factor, sols=sols)
 
 
 
