@@ -142,17 +142,23 @@ def grid(workers: int | None, fast: bool, limit: float, solver: str) -> None:
         print(f"  {k}: {v}")
 
 
-def solvers(points: list[str], limit: float) -> None:
+def _point(text: str):
+    """``"rho,D,r"`` -> (problem, its least loss, its DE design): the set-up both solvers
+    of a comparison share."""
     from csc_analysis.bounds.loss_reduction import reachable_loss
     from csc_analysis.optimize import solve_p1
 
+    rho, d, r = text.split(",")
+    sc = table2().with_overrides({"control.rho": float(rho), "network.d_max_s": float(d),
+                                  "sensing.bits": int(r)})
+    prob = P1Problem.from_scenario(sc)
+    return prob, reachable_loss(prob), solve_p1(prob, settings=sc.de, seed=0)
+
+
+def solvers(points: list[str], limit: float) -> None:
+
     for p in points:
-        rho, d, r = p.split(",")
-        sc = table2().with_overrides({"control.rho": float(rho), "network.d_max_s": float(d),
-                                      "sensing.bits": int(r)})
-        prob = P1Problem.from_scenario(sc)
-        loss = reachable_loss(prob)
-        de = solve_p1(prob, settings=sc.de, seed=0)
+        prob, loss, de = _point(p)
         for s in ("scip", "gurobi", "both"):
             res = certify_p1(prob, gap=GAP, time_limit_s=limit, cross_check=False, loss=loss,
                              warm_start=de if de.feasible else None, solver=s)
@@ -218,19 +224,12 @@ def bnb(points: list[str], limit: float) -> None:
     """``solver="bnb"`` against SCIP on the same points (module docstring)."""
     import numpy as np
 
-    from csc_analysis.bounds.loss_reduction import reachable_loss
     from csc_analysis.bounds.poly_bnb import gain_problem
-    from csc_analysis.optimize import solve_p1
 
     _scip_cpu_clock()
     tot = {"bnb": 0.0, "scip": 0.0}
     for p in points:
-        rho, d, r = p.split(",")
-        sc = table2().with_overrides({"control.rho": float(rho), "network.d_max_s": float(d),
-                                      "sensing.bits": int(r)})
-        prob = P1Problem.from_scenario(sc)
-        loss = reachable_loss(prob)
-        de = solve_p1(prob, settings=sc.de, seed=0)
+        prob, loss, de = _point(p)
         cube = gain_problem(prob, loss.eps_lower).box
         out = {}
         for s in ("bnb", "scip"):
