@@ -67,7 +67,7 @@ def test_price_iterations_on_dask_are_reductions_equal_to_in_process():
         ex.gathered.clear()
         res_dask = maximise_dual(cc, f.total_bandwidth_hz)
         # only the reductions (and the per-loop start slope) came back, never curves
-        assert set(ex.gathered) == {"chunk_dual", "chunk_slope"}
+        assert set(ex.gathered) == {"chunk_duals", "chunk_slope"}
         cc.release()
     res_local = maximise_dual(whole, f.total_bandwidth_hz)
     assert res_dask[0] == res_local[0] and res_dask[1] == res_local[1]
@@ -90,4 +90,22 @@ def test_solve_on_dask_gathers_the_curves_only_for_the_result():
     assert "curves_chunk" not in log and "refine_chunk" not in log
     assert log.count("chunk_whole") == 1 + ("knapsack" in b.allocation.extra)
     assert log[-3:] == ["chunk_whole", "design_chunk", "marginal_chunk"]
-    assert log.count("chunk_dual") >= len(b.allocation.history) > 0
+    assert log.count("chunk_duals") > 0 and len(b.allocation.history) > 0
+
+
+def test_k_section_reaches_the_dual_maximum_of_a_dense_price_grid():
+    """The dual g(lambda) = sum_i min_k [lo_ik + lambda w_{i,k-1}] - lambda W_0, evaluated
+    directly on 4,001 prices around the answer: the k-section's best value is never below
+    the grid's maximum (up to rounding), and equals plain bisection's (``probes=1``)."""
+    f = random_fleet(7, 3)
+    w0 = f.total_bandwidth_hz
+    whole = curves_chunk(f, tables_for(f, 128), 12, f.n_loops)
+    lam_k, g_k, hist_k = maximise_dual(whole, w0)
+    lam_b, g_b, hist_b = maximise_dual(whole, w0, probes=1)
+    wp = prev_grid(whole.w)
+    lams = np.geomspace(lam_k / 4.0, lam_k * 4.0, 4001)
+    grid = np.array([math.fsum(np.min(whole.lo + lam * wp, axis=1).tolist()) - lam * w0
+                     for lam in lams])
+    assert g_k >= grid.max() - 1e-9 * abs(grid.max())
+    assert g_k == pytest.approx(g_b, rel=1e-9) and lam_k == pytest.approx(lam_b, rel=1e-6)
+    assert np.all(hist_k[:, 1] <= g_k) and g_k in hist_k[:, 1]

@@ -45,6 +45,7 @@ from .curves import Curves
 from .reduce import (
     ChunkedCurves,
     chunk_dual,
+    chunk_duals,
     chunk_responses,
     chunk_segment,
     chunk_slope,
@@ -61,7 +62,7 @@ class Allocation:
     upper``; ``dual_price`` [cost/Hz] the maximiser of the (step-function) dual -- poorly
     determined where the dual is flat, and not the marginal cost at the allocation
     (:class:`~.solve.FleetResult` has ``marginal_price`` for that); ``history`` one row per
-    price iteration: (lambda, g(lambda), supergradient [Hz]); ``method`` ``dual`` or
+    price evaluated (:func:`maximise_dual`): (lambda, g(lambda), supergradient [Hz]); ``method`` ``dual`` or
     ``knapsack``."""
 
     w: np.ndarray
@@ -116,32 +117,57 @@ def _bracket(excess, start: float):
     return (cand if cand > 1e-300 else 0.0), hi
 
 
-def maximise_dual(curves: Curves | ChunkedCurves, w0: float, iters: int = 200):
-    """Bisection on the price (geometric, then arithmetic); returns (best lambda, g, history).
-    Each step is one reduction over the chunks (:func:`dual_value`); the curves stay where
-    they are."""
+#: prices per reduction in the search for the dual's maximiser (one round trip each on Dask;
+#: the same in-process, so that the numbers do not depend on where the chunks live)
+DUAL_PROBES = 7
+
+
+def maximise_dual(curves: Curves | ChunkedCurves, w0: float, iters: int = 200,
+                  probes: int = DUAL_PROBES):
+    """The dual's maximiser by a k-section on the sign of the supergradient (geometric while
+    the bracket spans a factor >= 1.01, then arithmetic); returns (best lambda, g, history).
+
+    g is concave in lambda and its supergradient ``used - w0`` falls as lambda grows, so the
+    maximiser lies where the supergradient changes sign: each step evaluates ``probes``
+    prices inside the bracket in one reduction over the chunks (:func:`~.reduce.chunk_duals`;
+    the curves stay where they are) and keeps the sub-interval where the sign changes, a
+    factor ``probes + 1`` per round trip (bisection, ``probes=1``: 2). ``history`` has one
+    row per price evaluated, in order; every g(lambda) is a valid lower bound and the best
+    one is returned."""
     cc = _chunked(curves)
     hist = []
     best = [0.0, -np.inf]
 
-    def excess(lam):
-        g, s = dual_value(cc, w0, lam)
-        hist.append((lam, g, s))
-        if g > best[1]:
-            best[:] = [lam, g]
-        return s
+    def excesses(lams) -> list[float]:
+        lams = tuple(float(x) for x in lams)
+        parts = cc.total(chunk_duals, lams)
+        out = []
+        for j, lam in enumerate(lams):
+            g, s = parts[2 * j] - lam * w0, parts[2 * j + 1] - w0
+            hist.append((lam, g, s))
+            if g > best[1]:
+                best[:] = [lam, g]
+            out.append(s)
+        return out
 
-    if excess(0.0) <= 0:
+    if excesses([0.0])[0] <= 0:
         return 0.0, best[1], np.array(hist)
-    lo, hi = _bracket(excess, _price_scale(cc))
+    lo, hi = _bracket(lambda lam: excesses([lam])[0], _price_scale(cc))
+    frac = np.arange(1, probes + 1) / (probes + 1)
     for _ in range(iters):
-        mid = 0.5 * (lo + hi) if lo > 0 and hi / lo < 1.01 else np.sqrt(max(lo, 1e-300) * hi)
-        if excess(mid) > 0:
-            lo = mid
-        else:
-            hi = mid
         if hi - lo <= 1e-13 * hi:
             break
+        if lo > 0 and hi / lo < 1.01:
+            lams = lo + (hi - lo) * frac
+        else:
+            base = max(lo, 1e-300)
+            lams = base * (hi / base) ** frac
+        pos = [s > 0 for s in excesses(lams)]
+        j = pos.index(False) if False in pos else probes  # the first probe with s <= 0
+        new = (float(lams[j - 1]) if j > 0 else lo, float(lams[j]) if j < probes else hi)
+        if new == (lo, hi):
+            break
+        lo, hi = new
     return best[0], best[1], np.array(hist)
 
 

@@ -42,19 +42,20 @@ def bandwidth_vs_snr(res, path: str | Path) -> Path:
 
 
 def price_iterations(res, path: str | Path) -> Path:
-    """The bisection on the price: lambda and the dual value g(lambda) per iteration."""
+    """The search for the dual's maximiser: lambda and the dual value g(lambda) at every price
+    evaluated (:func:`~.allocate.maximise_dual`: several prices per round trip)."""
     plt = _plt()
     h = res.allocation.history
     h = h[h[:, 0] > 0] if np.any(h[:, 0] > 0) else h  # lambda = 0 has no place on a log axis
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(8.4, 3.6))
     a1.semilogy(np.arange(len(h)), np.maximum(h[:, 0], 1e-300), ".-")
-    a1.set_xlabel("price iteration")
+    a1.set_xlabel("price evaluated")
     a1.set_ylabel("price $\\lambda$ [cost/Hz]")
     g = h[:, 1]
     rel = (res.allocation.upper - g) / res.allocation.upper
     a2.semilogy(np.arange(len(h)), np.clip(rel, 1e-8, None), ".-")
     a2.axhline(res.allocation.gap, color="C3", ls="--", lw=1, label="final certified gap")
-    a2.set_xlabel("price iteration")
+    a2.set_xlabel("price evaluated")
     a2.set_ylabel("(upper - g($\\lambda$)) / upper")
     a2.legend(fontsize=8)
     fig.tight_layout()

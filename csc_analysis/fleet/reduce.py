@@ -94,6 +94,12 @@ def chunk_dual(c: Curves, lam: float) -> tuple:
     return exact_partial(val[rows, k]), exact_partial(wp[rows, k])
 
 
+def chunk_duals(c: Curves, lams: tuple[float, ...]) -> tuple:
+    """:func:`chunk_dual` at several prices at once (one task): the two partials of each
+    price in turn, ``(value_1, used_1, value_2, used_2, ...)``."""
+    return tuple(part for lam in lams for part in chunk_dual(c, lam))
+
+
 def _upper_k(c: Curves, lam: float) -> np.ndarray:
     return np.argmin(c.hi + lam * c.w, axis=1)
 

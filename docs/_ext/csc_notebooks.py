@@ -13,6 +13,10 @@ state is dropped.
 
 A failing cell is returned as the error's last lines and the cell's number; ``csc_docs`` turns
 it into a Sphinx error at ``notebooks/NAME.ipynb:cell N`` (no stack trace of the builder).
+So is a run that breaks one of the executor's own checks: a message sent on the shell channel
+while a cell's reply was awaited (the send that stalled notebook 04), or a notebook that does
+not leave what :data:`EXPECTED` names. This execution is the notebooks' check in CI (the docs
+step); ``tests/test_notebooks.py`` runs the same function (``pytest -m notebooks``).
 """
 
 from __future__ import annotations
@@ -31,6 +35,22 @@ CELL_TIMEOUT_S = 300      # one cell (the slowest fast-mode cell: ~40 s on a loa
 STARTUP_TIMEOUT_S = 60
 IOPUB_TIMEOUT_S = 30
 WIDGET_VIEW = "application/vnd.jupyter.widget-view+json"
+#: per notebook (stem): texts its outputs must contain and files it must write into its working
+#: directory (``CSC_REPRO_OUT``); 01 shows the claims' verdict table and writes claims.json
+EXPECTED = {"01_paper_reproduction": {"texts": ("C11",), "files": ("claims.json",)}}
+
+
+def _expectations(stem: str, nb, work: str) -> str | None:
+    """The first unmet expectation of :data:`EXPECTED` for notebook ``stem``, or None."""
+    want = EXPECTED.get(stem, {})
+    text = json.dumps([c.get("outputs", []) for c in nb.cells if c.cell_type == "code"])
+    for t in want.get("texts", ()):
+        if t not in text:
+            return f"no output contains {t!r}"
+    for f in want.get("files", ()):
+        if not (Path(work) / f).exists():
+            return f"the notebook did not write {f}"
+    return None
 
 
 def _static_widgets(nb, widget_state: dict) -> int:
@@ -108,6 +128,11 @@ def execute_one(src: str, dst: str) -> dict:
         error = " ".join(str(exc).split())[:300]
     except Exception as exc:  # kernel died, timeout at start-up: still one line, no trace
         error = f"{type(exc).__name__}: {exc}"
+    if error is None and client.sends_while_waiting:
+        error = ("the executor sent " + ", ".join(client.sends_while_waiting) + " on the shell "
+                 "channel while a reply was awaited (tests/notebook_client.py says why not)")
+    if error is None:
+        error = _expectations(Path(src).stem, nb, work)
     replaced = _static_widgets(nb, client.widget_state)
     shutil.rmtree(work, ignore_errors=True)
     nb.metadata.setdefault("csc_docs", {}).update(
