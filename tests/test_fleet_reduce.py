@@ -101,7 +101,7 @@ def test_k_section_reaches_the_dual_maximum_of_a_dense_price_grid():
     w0 = f.total_bandwidth_hz
     whole = curves_chunk(f, tables_for(f, 128), 12, f.n_loops)
     lam_k, g_k, hist_k = maximise_dual(whole, w0)
-    lam_b, g_b, hist_b = maximise_dual(whole, w0, probes=1)
+    lam_b, g_b, _ = maximise_dual(whole, w0, probes=1)
     wp = prev_grid(whole.w)
     lams = np.geomspace(lam_k / 4.0, lam_k * 4.0, 4001)
     grid = np.array([math.fsum(np.min(whole.lo + lam * wp, axis=1).tolist()) - lam * w0

@@ -62,8 +62,8 @@ class Allocation:
     upper``; ``dual_price`` [cost/Hz] the maximiser of the (step-function) dual -- poorly
     determined where the dual is flat, and not the marginal cost at the allocation
     (:class:`~.solve.FleetResult` has ``marginal_price`` for that); ``history`` one row per
-    price evaluated (:func:`maximise_dual`): (lambda, g(lambda), supergradient [Hz]); ``method`` ``dual`` or
-    ``knapsack``."""
+    price evaluated (:func:`maximise_dual`): (lambda, g(lambda), supergradient [Hz]);
+    ``method`` ``dual`` or ``knapsack``."""
 
     w: np.ndarray
     cost: np.ndarray
