@@ -9,7 +9,6 @@ and the results are identical) and the CLI end to end at tiny sizes.
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -196,27 +195,19 @@ def test_resume_recomputes_only_the_missing_configuration(table2, tmp_path):
 
 def test_cli_reproduce_fast_json(tmp_path, capsys, monkeypatch):
     """``csc reproduce`` end to end. One of the six figures is drawn for real (the rate
-    experiment's, with its infeasible configuration); the other five are written by a stand-in
-    that records its call: matplotlib's layout and text of the six 4-panel PNG + SVG figures
-    cost ~10 s of CPU, and the same figure functions are drawn in full by the report test
-    (every figure of its reproduction section, sizes checked) and notebook 01."""
+    experiment's baseline figure, with its infeasible configuration); the other five are
+    written by a stand-in that records its call (tests/figure_doubles.py): matplotlib's layout
+    and text of the six 4-panel PNG + SVG figures cost ~10 s of CPU. The report test draws the
+    rate experiment's own figure for real, notebook 01 (docs step) all six."""
+    from figure_doubles import stand_in
+
     from csc_analysis.experiments import outputs
 
     drawn = []
-
-    def stand_in(real):
-        def figure(exp, results, out_dir, *args, **kwargs):
-            drawn.append((real.__name__, exp.name, len(results)))
-            if real.__name__ == "experiment_figure" and exp.name == "rate":
-                return real(exp, results, out_dir, *args, **kwargs)
-            stem = exp.name + ("_baseline" if real.__name__ == "baseline_figure" else "")
-            for ext in ("png", "svg"):
-                (Path(out_dir) / f"{stem}.{ext}").write_bytes(b"stand-in")
-            return [f"{stem}.png", f"{stem}.svg"]
-        return figure
-
-    monkeypatch.setattr(outputs, "experiment_figure", stand_in(outputs.experiment_figure))
-    monkeypatch.setattr(outputs, "baseline_figure", stand_in(outputs.baseline_figure))
+    real = (("baseline_figure", "rate"),)
+    monkeypatch.setattr(outputs, "experiment_figure",
+                        stand_in(outputs.experiment_figure, drawn, real))
+    monkeypatch.setattr(outputs, "baseline_figure", stand_in(outputs.baseline_figure, drawn, real))
     out = tmp_path / "out"
     code = main(["reproduce", "--out", str(out), "--fast", "--trials", "3", "--steps", "40",
                  "--json", "--quiet"])
@@ -224,8 +215,8 @@ def test_cli_reproduce_fast_json(tmp_path, capsys, monkeypatch):
     # both figures of every experiment, each with its 5 configurations
     assert sorted(drawn) == sorted((f, e.name, 5) for e in EXPERIMENTS
                                    for f in ("experiment_figure", "baseline_figure"))
-    assert (out / "rate.png").stat().st_size > 10_000 and (out / "rate.svg").stat().st_size \
-        > 10_000  # the real one
+    for ext in ("png", "svg"):  # the real one
+        assert (out / f"rate_baseline.{ext}").stat().st_size > 10_000
     summary = json.loads(capsys.readouterr().out)
     assert len(summary["configurations"]) == 15
     assert set(summary["claims"]) == {f"C{i}" for i in range(1, 12)}

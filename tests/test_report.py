@@ -45,10 +45,19 @@ def report(tmp_path_factory, derivation_rows):
         assert modules is None
         return copy.deepcopy(derivation_rows)
 
+    from figure_doubles import stand_in
+
+    from csc_analysis.experiments import outputs
     from csc_analysis.report import certified_grid
 
+    drawn: list = []
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(fw, "run_all", run_all)
+        # the rate experiment's 4-panel figure drawn for real, the other five by a stand-in
+        # (a small valid PNG): ~9 s of CPU; notebook 01 (docs step) draws all six
+        real = (("experiment_figure", "rate"),)  # test_experiments draws its baseline one
+        mp.setattr(outputs, "experiment_figure", stand_in(outputs.experiment_figure, drawn, real))
+        mp.setattr(outputs, "baseline_figure", stand_in(outputs.baseline_figure, drawn, real))
         # SCIP's limit is wall time: the fast mode's 2 s per sub-grid point (~0.5 s on a quiet
         # machine) ran out on a loaded one (status time_limit instead of optimal)
         mp.setattr(certified_grid, "TIME_LIMIT_FAST_S", 20.0)
