@@ -236,3 +236,27 @@ def test_cli_certify_solver_bnb(capsys):
     rc = main(["certify", "--solver", "bnb", "--stability", "mean_square"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "theorem4" in err[0]
+
+
+@pytest.mark.timeout(60)
+def test_the_wall_clock_deadline_stops_the_search(table2_problem, monkeypatch):
+    """``certify_p1(solver="bnb", time_limit_s=T)`` ends within T of wall time however little
+    CPU the search got (as SCIP's limit does): a clock that runs 0.4 s per reading stops the
+    search after a few rounds, long before its CPU limit (the same T) or its gap."""
+    import time as real_time
+    from types import SimpleNamespace
+
+    prob, loss, gp = table2_problem
+    ticks = iter(range(10**6))
+    fake = SimpleNamespace(perf_counter=lambda: 0.4 * next(ticks),
+                           thread_time=real_time.thread_time)
+    monkeypatch.setattr(pb, "time", fake)
+    j_star = stored()["entries"]["table2"]
+    res = pb.branch_and_bound(gp, gap=1e-12, time_limit_s=30.0, deadline=2.0)
+    assert res.status == pb.TIME_LIMIT and res.cpu_seconds < 10.0
+    assert res.lower <= j_star["upper"]  # a valid, wider bracket
+    out = certify_p1(prob, solver="bnb", gap=1e-12, time_limit_s=2.0, cross_check=False,
+                     loss=loss)
+    # its CPU limit (the same 2 s) is not what stopped it: a few rounds, ~0.1 s of CPU
+    assert out.status == "time_limit" and out.checks["bnb"]["cpu_seconds"] < 1.0
+    assert out.lower <= j_star["upper"] and out.upper >= j_star["lower"]

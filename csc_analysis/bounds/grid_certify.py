@@ -83,7 +83,8 @@ _FLOOR_MARGIN = 1e-12
 #: solver="auto": Gurobi's limit before SCIP takes over [work units, about 1-3 CPU s each]
 AUTO_FIRST_S = 0.3
 #: solver="auto": the package's own branch and bound (bounds.poly_bnb) runs, after Gurobi
-#: where installed and before SCIP, with this CPU-time limit [s], at points whose search cube
+#: where installed and before SCIP, with this limit [s] (of CPU time and of wall time, whichever
+#: comes first: bounds.poly_bnb.certify_bnb), at points whose search cube
 #: (the gain box within the ball P1c implies) has a half width of at most AUTO_BNB_MAX_CUBE:
 #: there it closed 1e-3 in 0.1-0.3 CPU s at every sample point, 2-5x less than SCIP (Gurobi,
 #: where installed, closes them in ~0.1 s); on larger cubes it closes some points in 1-9 s
@@ -446,7 +447,7 @@ def _certify_point(prob, i, gap, time_limit_s, warm, loss, solver):
     """One certificate at local point i. ``"auto"`` runs stages until one settles the point
     (optimal or infeasible): Gurobi with a work limit of :data:`AUTO_FIRST_S` where gurobipy
     is installed (it closes easy points in ~0.1 CPU s), then, where :func:`_bnb_first`, the
-    package's branch and bound (``solver="bnb"``) with a CPU limit of :data:`AUTO_BNB_S`,
+    package's branch and bound (``solver="bnb"``) with a limit of :data:`AUTO_BNB_S`,
     then SCIP with ``time_limit_s``; each stage is warm-started from the verified design of
     the stage before, and the brackets are combined by :func:`~.global_gurobi.combine`
     (each end valid on its own; brackets that do not overlap are an error). Without

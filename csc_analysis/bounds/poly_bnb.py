@@ -561,7 +561,7 @@ class BnBResult:
 def branch_and_bound(gp: GainProblem, *, gap: float = 1e-3, max_boxes: int = 2_000_000,
                      time_limit_s: float = 10.0, starts=(), batch: int = 2048,
                      start_split: int = 4, rho_margin: float = 1e-9,
-                     discard=None) -> BnBResult:
+                     discard=None, deadline: float | None = None) -> BnBResult:
     """Bracket ``V(eps) = min {J(K) : rate(K) <= rho, K in the cube}`` (module docstring).
 
     Parameters
@@ -570,6 +570,9 @@ def branch_and_bound(gp: GainProblem, *, gap: float = 1e-3, max_boxes: int = 2_0
     gap : stop when ``(upper - lower) / upper <= gap``.
     max_boxes, time_limit_s : limits on the boxes evaluated and on the CPU time of the
         calling thread [s] (``time.thread_time``: a loaded machine does not shorten it).
+    deadline : optional wall-clock limit, a ``time.perf_counter()`` value: the search also
+        stops there (status ``time_limit``), so that a caller's budget in seconds of wall
+        time holds on a loaded machine too.
     starts : gains (n,) known to be good (e.g. a DE design moved to this loss): each that
         meets P1c seeds the incumbent.
     batch : boxes split per round (each round evaluates twice as many).
@@ -663,7 +666,8 @@ def branch_and_bound(gp: GainProblem, *, gap: float = 1e-3, max_boxes: int = 2_0
         if boxes >= max_boxes:
             status = NODE_LIMIT
             break
-        if time.thread_time() - t0 > time_limit_s:
+        if time.thread_time() - t0 > time_limit_s or (
+                deadline is not None and time.perf_counter() > deadline):
             status = TIME_LIMIT
             break
         take = min(batch, open_lb.size)
@@ -723,9 +727,11 @@ def certify_bnb(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 
     (``solver="bnb"``): the same reduction to the least loss, the same analytic
     infeasibility test, the same verification of every design at the verified split
     (:func:`~.global_opt.verify_design`); the lower end is :func:`branch_and_bound`'s on
-    V(eps_lower). ``time_limit_s`` limits the branch and bound's CPU time (of the calling
-    thread) after the bandwidth part. Returns a :class:`~.global_opt.CertifyResult`
-    (``solver`` names this module, ``nodes`` the boxes evaluated).
+    V(eps_lower). ``time_limit_s`` bounds the whole certificate's wall time, as SCIP's
+    limit does in :func:`~.global_opt.certify_p1` (the branch and bound stops at ``t0 +
+    time_limit_s``), and the branch and bound's CPU time (of the calling thread). Returns a
+    :class:`~.global_opt.CertifyResult` (``solver`` names this module, ``nodes`` the boxes
+    evaluated).
 
     Raises
     ------
@@ -788,7 +794,7 @@ def certify_bnb(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 
 
         discard = MeanSquareDiscard(prob.a_tilde, prob.b_tilde, loss.eps_lower, gp.rho)
     res = branch_and_bound(gp, gap=gap / 2, time_limit_s=time_limit_s, starts=starts,
-                           max_boxes=max_boxes, discard=discard)
+                           max_boxes=max_boxes, discard=discard, deadline=t0 + time_limit_s)
     checks["bnb"] = {"status": res.status, "lower": res.lower, "upper": res.upper,
                      "boxes": res.boxes, "open": res.open, "cpu_seconds": res.cpu_seconds,
                      "local_solves": res.local_solves, "search_cube": gp.box}
