@@ -821,8 +821,10 @@ def certify_bnb(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 
                           design=best, checks=checks, reason="the lower bound exceeds a "
                           "verified design's cost")
     lower = min(lower, upper)
-    if cross_check:
+    if cross_check and time.perf_counter() < t0 + time_limit_s:  # as certify_p1's rule
         checks.update(go._convex_check(prob, lower))
+    elif cross_check:
+        checks["convex_check"] = "skipped: the time limit was spent"
     rel = go._bracket_gap(best, lower)
     if best is not None and rel <= gap:
         status, why = go.OPTIMAL, ""
