@@ -133,7 +133,9 @@ def test_a_nonconvex_flag_forces_the_knapsack_path(monkeypatch):
         return (*facts[:3], np.zeros_like(facts[3], dtype=bool), *facts[4:])
 
     monkeypatch.setattr(fleet_solve, "chunk_facts", nonconvex)
-    opt = SolveOptions(points=12, refine=((8, 1.05),), gap_tol=1e-12, variant="derived")
+    # the small-fleet graded grid off: the enumeration below is over the curves' points
+    opt = SolveOptions(points=12, refine=((8, 1.05),), gap_tol=1e-12, variant="derived",
+                       graded_total=None)
     res = solve_fleet(f, baselines=False, options=opt)
     a = res.allocation
     ks = a.extra.get("knapsack")

@@ -48,3 +48,18 @@ def test_the_reports_small_fleet_is_certified_to_1e4():
     assert with_passes.gap <= 1e-4
     assert with_passes.upper <= without.upper * (1 + 1e-12)
     assert with_passes.lower >= without.lower
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("name", ["two_loops", "three_loops"])
+def test_small_fleets_under_the_closed_form_are_certified_to_1e4(name):
+    """With two or three loops one loop's step bound is the whole gap: the graded grid of a
+    small fleet (``graded_total``) brings the two-loop fleet under the paper's closed form
+    from 1.7e-4 to ~4e-5, the bracket still holding the exact optimum."""
+    e = stored_fleets()["entries"][name]
+    n, seed, per = e["random_fleet"]
+    fleet = random_fleet(n, seed, bandwidth_per_loop_hz=per)
+    a = solve_fleet(fleet, baselines=False, options=SolveOptions(variant="derived")).allocation
+    j = e["optimum"]
+    assert a.lower <= j * (1 + REF_TOL) and a.upper >= j * (1 - REF_TOL)
+    assert a.gap <= 1e-4

@@ -71,6 +71,11 @@ class SolveOptions:
     #: certified gap is not averaged over many loops: the step bound's loss at the price's
     #: marginal loops is a larger share of the total; the cost per loop is the same)
     graded_small: tuple[int, int] | None = (100, 240)
+    #: (total, most): a fleet of n loops gets at least total / n graded points per loop, at
+    #: most ``most`` (n < 20 at the default): with two or three loops one loop's step bound
+    #: is the gap (two loops under the paper's closed form: 1.7e-4 at 240 points, 4.2e-5 at
+    #: 960), and so few loops cost little
+    graded_total: tuple[int, int] | None = (4800, 960)
     loss_points: int = 512      # loss grid of the cost tables
     #: after the last pass, fleets of at most ``response_loops`` loops whose certified gap
     #: is above ``response_gap`` get up to ``response_passes`` passes of a graded grid
@@ -304,6 +309,9 @@ def solve_fleet(fleet: Fleet, *, cost: str = "loss_aware", options: SolveOptions
         graded = opt.graded
         if graded and opt.graded_small and fleet.n_loops < opt.graded_small[0]:
             graded = (max(graded[0], opt.graded_small[1]), graded[1])
+        if graded and opt.graded_total:
+            total, most = opt.graded_total
+            graded = (max(graded[0], min(most, total // max(fleet.n_loops, 1))), graded[1])
         passes = [(p, f, False) for p, f in opt.refine] + (
             [(*graded, True)] if graded else [])
         passes = passes if cost == "loss_aware" else []
