@@ -46,9 +46,13 @@ MODULES = ["csc_analysis/bounds/global_opt.py", "csc_analysis/bounds/global_mode
 TESTS = ["tests/test_certificate_threshold.py", "tests/test_known_optima.py",
          "tests/test_fleet_exact.py", "tests/test_fleet_allocate.py",
          "tests/test_fleet_reduce.py",
-         # the killers of the earlier runs' survivors (about 8 s together in fast mode)
+         # the killers of the earlier runs' survivors (about 9 s together in fast mode)
          "tests/test_invariants_certify.py", "tests/test_invariants_stability.py",
-         "tests/test_invariants_gain_branch.py"]
+         "tests/test_invariants_gain_branch.py", "tests/test_invariants_fleet.py"]
+#: left out of the selection: the Dask solve of test_fleet_reduce.py (13 s of the ~35 s that
+#: every surviving mutant of solve_fleet, allocate and reduce runs; its in-process twin and
+#: the price iterations on Dask stay in)
+DESELECT = ["tests/test_fleet_reduce.py::test_solve_on_dask_gathers_the_curves_only_for_the_result"]
 #: the fast tests of test_bounds_gain_branch.py (about 7 s in fast mode; the Table II and
 #: grid-point tests, 37 s and 9 s, stay out): without them most mutants of
 #: gain_relaxation_bound are reached only by the known-optima tests
@@ -90,8 +94,28 @@ def _config() -> str:
             'source_paths = ["csc_analysis"]\n'
             f"only_mutate = {q(MODULES)}\n"
             f"pytest_add_cli_args_test_selection = {q(TESTS)}\n"
-            'pytest_add_cli_args = ["-x", "-q", "-p", "no:cacheprovider"]\n'
+            'pytest_add_cli_args = ["-x", "-q", "-p", "no:cacheprovider"'
+            + "".join(f', "--deselect", "{t}"' for t in DESELECT) + ']\n'
             'also_copy = ["tests", "derivations"]\n')
+
+
+#: appended to the scratch copy's tests/conftest.py: no wall-clock limit per test there.
+#: pytest-timeout's limits (120 s, tighter per test) are wall-clock; a mutant tested at nice
+#: 19 beside other work can exceed them with tests that pass, and the timeout's failure
+#: counted as a kill (run 3's first attempt: mutants that every test passes "killed" after
+#: 150 s). mutmut's own limit, CPU time per mutant (status "timeout"), still stops a mutant
+#: that loops.
+NO_WALL_CLOCK_LIMIT = """
+
+# -- benchmarks/mutation.py: no wall-clock test limit in the mutation run's scratch copy
+_mutation_modifyitems = pytest_collection_modifyitems
+
+
+def pytest_collection_modifyitems(config, items):  # noqa: F811
+    _mutation_modifyitems(config, items)
+    for item in items:
+        item.add_marker(pytest.mark.timeout(0), append=False)
+"""
 
 
 def prepare(work: Path) -> None:
@@ -103,6 +127,8 @@ def prepare(work: Path) -> None:
         shutil.copytree(ROOT / d, work / d, ignore=shutil.ignore_patterns("__pycache__"))
     text = (ROOT / "pyproject.toml").read_text()
     (work / "pyproject.toml").write_text(text + _config())
+    conftest = work / "tests" / "conftest.py"
+    conftest.write_text(conftest.read_text() + NO_WALL_CLOCK_LIMIT)
 
 
 def results(work: Path) -> dict[str, str]:

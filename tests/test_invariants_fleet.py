@@ -1,0 +1,139 @@
+"""Invariants of ``fleet.solve.solve_fleet`` that the bracket tests do not see (issue 23,
+item 4: killers of the mutation run's survivors, ``benchmarks/README.md``): the infeasible
+fleet's path, where the servable loops share W_0 and the others are named.
+
+References, none from the fleet code: each loop's least need (``tests/data/fleet_optima.json``
+``three_loops``: P1b's conditions by root finding, an independent bisection); the optimum of
+the two servable loops of that fleet at W_0 = 20 kHz (``infeasible_fleet``: V_i(W) =
+x0'P*(eps*(W))x0 with the least loss by grid and Brent on the budget line and P* by the
+modified Riccati iteration, a 121-point scan of the first loop's share and bounded Brent;
+a feasible allocation's value, so >= the optimum; the package's own default solve is
+within 1.3e-9 of it); the least loss at a loop's total (:func:`known_optima.least_loss`),
+the loss-aware cost at a loss (:func:`known_optima.loss_aware_cost`), and the closed form's
+capacity error from the public Theorem 1 functions (``derived`` against ``exact``).
+
+The loops of ``random_fleet(3, 11)`` need 118.8, 5661.0 and 18306.7 Hz: at W_0 = 20 kHz the
+largest servable set (by increasing need) is the first two (5779.8 Hz; all three need 24087
+Hz), at W_0 = 100 Hz no loop fits.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import pytest
+from known_optima import least_loss, loss_aware_cost, stored_fleets
+
+from csc_analysis.fleet import SolveOptions, random_fleet, solve_fleet
+from csc_analysis.fleet.curves import CAPACITY_WARN
+from csc_analysis.fleet.solve import capacity_warnings
+from csc_analysis.model.links import effective_capacity
+
+#: a coarse solve (about 0.05 s once the 64-point cost table exists): the bracket is wide
+#: (~15 %) but must hold; the references size the loops with the derived closed form
+COARSE = SolveOptions(points=8, refine=(), graded=None, loss_points=64, variant="derived")
+REF_TOL = 1e-9
+
+
+def _fleet(w0):
+    return dataclasses.replace(random_fleet(3, 11, bandwidth_per_loop_hz=1e6),
+                               total_bandwidth_hz=w0)
+
+
+@pytest.fixture(scope="module")
+def need():
+    return np.array(stored_fleets()["entries"]["three_loops"]["w_need"])
+
+
+@pytest.fixture(scope="module")
+def partly_served():
+    f = _fleet(20000.0)
+    t0 = time.perf_counter()
+    res = solve_fleet(f, baselines=False, options=COARSE)
+    return f, res, time.perf_counter() - t0
+
+
+def _capacity_error(sc, w_u, w_d):
+    """max over the links of |C_derived - C_exact| / C_exact (Theorem 1, public API)."""
+    out = 0.0
+    for w, link in ((w_u, sc.uplink.params), (w_d, sc.downlink.params)):
+        exact = float(effective_capacity(w, link, "exact"))
+        out = max(out, abs(float(effective_capacity(w, link, "derived")) - exact) / exact)
+    return out
+
+
+@pytest.mark.timeout(60)
+def test_infeasible_fleet_serves_the_loops_that_fit(partly_served, need):
+    """Status, the unserved loop, the shortfall and the needs against the independent
+    needs; the unserved loop gets nothing (no split, infinite costs, not stable); each
+    served loop at least its need, its split summing to its total, its loss the least loss
+    at that total, its cost the loss-aware cost at that loss, its capacity error the closed
+    form's; the bracket holds the served loops' optimum and its upper end is their costs."""
+    f, res, elapsed = partly_served
+    w0 = f.total_bandwidth_hz
+    assert res.status == "infeasible" and res.unserved == ("loop-2",)
+    assert np.all(res.w_need >= need * (1 - 1e-9)) and np.all(res.w_need <= need * (1 + 1e-6))
+    assert need[:2].sum() <= w0 < need.sum()
+    assert res.shortfall_hz == pytest.approx(need.sum() - w0, rel=1e-5)
+    assert res.total_cost == np.inf and res.variant == "derived"
+    assert 0 < res.seconds <= elapsed and res.cost_kind == res.curves.kind == "certified"
+    assert res.curves.w.shape[0] == 3 and np.array_equal(res.curves.w_need, res.w_need)
+    assert res.convex.shape == (3,) and res.convex.dtype == bool
+    # the unserved loop
+    assert res.w[2] == 0.0 and res.cost[2] == res.cost_lower[2] == np.inf
+    for arr in (res.w_u, res.w_d, res.loss, res.capacity_error, res.marginal):
+        assert np.isnan(arr[2])
+    assert list(res.stable) == [True, True, False]
+    # the served loops
+    assert np.sum(res.w) <= w0 * (1 + 1e-12) and np.all(res.w[:2] >= need[:2])
+    assert np.all(res.w_u[:2] > 0)
+    assert np.allclose(res.w_u[:2] + res.w_d[:2], res.w[:2], rtol=1e-15, atol=0)
+    for i in range(2):
+        sc = f.loop_scenario(i)
+        ll = least_loss(sc, w0=res.w[i])
+        assert ll.eps_ref - ll.eps_tol <= res.loss[i] * (1 + 1e-12)
+        assert res.loss[i] <= ll.eps_ref * (1 + 1e-6)
+        assert res.cost[i] == pytest.approx(loss_aware_cost(sc, res.loss[i]), rel=1e-8)
+        assert res.cost[i] * 0.99 <= res.cost_lower[i] <= res.cost[i]
+        assert res.capacity_error[i] == pytest.approx(
+            _capacity_error(sc, res.w_u[i], res.w_d[i]), rel=1e-6)
+    assert np.any(res.capacity_error[:2] > CAPACITY_WARN)
+    assert res.warnings == capacity_warnings(f, res.capacity_error, "derived")
+    assert len(res.warnings) == 1 and "2 of 3 loops" in res.warnings[0]
+    a = res.allocation
+    j = stored_fleets()["entries"]["infeasible_fleet"]["optimum"]
+    assert a.lower <= j * (1 + REF_TOL) and a.upper >= j * (1 - REF_TOL)
+    assert a.upper == pytest.approx(float(np.sum(res.cost[:2])), rel=1e-12)
+    assert a.gap == pytest.approx((a.upper - a.lower) / a.upper, rel=1e-12)
+
+
+@pytest.mark.timeout(60)
+def test_infeasible_fleet_reports_what_the_servable_loops_get(partly_served):
+    """The served loops share W_0 by the same method as a fleet of those loops alone: the
+    same allocation, bracket, designs and marginal prices (the infeasible fleet's result is
+    that solve's, plus the unserved loop)."""
+    f, res, _ = partly_served
+    sub = solve_fleet(f.take([0, 1]), baselines=False, options=COARSE)
+    assert sub.status in ("optimal", "bound")
+    for name in ("w", "w_u", "loss", "cost", "cost_lower", "capacity_error", "marginal"):
+        assert np.array_equal(getattr(res, name)[:2], getattr(sub, name)), name
+    assert res.allocation.lower == sub.allocation.lower
+    assert res.allocation.upper == sub.allocation.upper
+    assert res.marginal_price == sub.marginal_price is not None
+    assert res.marginal_price_bracket == sub.marginal_price_bracket is not None
+    assert res.executor == sub.executor
+
+
+@pytest.mark.timeout(60)
+def test_a_fleet_where_no_loop_fits(need):
+    """W_0 below every loop's need: every loop unserved, no allocation and no price."""
+    f = _fleet(100.0)
+    res = solve_fleet(f, baselines=False, options=COARSE)
+    assert res.status == "infeasible" and res.unserved == f.names
+    assert res.shortfall_hz == pytest.approx(need.sum() - 100.0, rel=1e-5)
+    assert res.allocation is None and res.marginal_price is None
+    assert res.marginal_price_bracket is None and res.warnings == ()
+    assert np.all(res.w == 0) and not res.stable.any() and np.all(res.cost == np.inf)
+    assert np.all(np.isnan(res.loss)) and res.total_cost == np.inf
