@@ -24,8 +24,9 @@ import time
 
 import numpy as np
 import pytest
-from known_optima import least_loss, loss_aware_cost, stored_fleets
+from known_optima import least_loss, loop_value, loss_aware_cost, p1b_need, stored_fleets
 
+from csc_analysis.errors import InvalidArgumentError
 from csc_analysis.fleet import SolveOptions, random_fleet, solve_fleet
 from csc_analysis.fleet.curves import CAPACITY_WARN
 from csc_analysis.fleet.solve import capacity_warnings
@@ -73,7 +74,7 @@ def test_infeasible_fleet_serves_the_loops_that_fit(partly_served, need):
     form's; the bracket holds the served loops' optimum and its upper end is their costs."""
     f, res, elapsed = partly_served
     w0 = f.total_bandwidth_hz
-    assert res.status == "infeasible" and res.unserved == ("loop-2",)
+    assert res.status == "infeasible" and res.unserved == ("loop-2",) and res.fleet is f
     assert np.all(res.w_need >= need * (1 - 1e-9)) and np.all(res.w_need <= need * (1 + 1e-6))
     assert need[:2].sum() <= w0 < need.sum()
     assert res.shortfall_hz == pytest.approx(need.sum() - w0, rel=1e-5)
@@ -85,7 +86,7 @@ def test_infeasible_fleet_serves_the_loops_that_fit(partly_served, need):
     assert res.w[2] == 0.0 and res.cost[2] == res.cost_lower[2] == np.inf
     for arr in (res.w_u, res.w_d, res.loss, res.capacity_error, res.marginal):
         assert np.isnan(arr[2])
-    assert list(res.stable) == [True, True, False]
+    assert res.stable.dtype == bool and list(res.stable) == [True, True, False]
     # the served loops
     assert np.sum(res.w) <= w0 * (1 + 1e-12) and np.all(res.w[:2] >= need[:2])
     assert np.all(res.w_u[:2] > 0)
@@ -136,4 +137,90 @@ def test_a_fleet_where_no_loop_fits(need):
     assert res.allocation is None and res.marginal_price is None
     assert res.marginal_price_bracket is None and res.warnings == ()
     assert np.all(res.w == 0) and not res.stable.any() and np.all(res.cost == np.inf)
+    assert res.stable.dtype == bool and res.fleet is f
     assert np.all(np.isnan(res.loss)) and res.total_cost == np.inf
+
+
+def test_bad_cost_names_the_argument():
+    with pytest.raises(InvalidArgumentError, match=r"^cost must be one of 'loss_aware', 'p1', "
+                                                   r"got 'J'$"):
+        solve_fleet(_fleet(20000.0), cost="J", options=COARSE)
+
+
+@pytest.mark.timeout(60)
+def test_default_solve_reports_baselines_no_better_than_the_optimum(monkeypatch):
+    """``baselines`` on by default (the report's call): the equal split costs the sum of
+    each loop's V_i(W_0 / 2), independently computed, and neither it nor the split in
+    proportion to the needs beats the fleet's optimum (``two_loops``, stored); ``saved`` is
+    the baseline's total minus the allocation's. (The DE baseline, ~20 s, is switched off.)"""
+    from csc_analysis.fleet import baselines
+
+    monkeypatch.setattr(baselines, "P1_BASELINE_MAX_LOOPS", 0)
+    e = stored_fleets()["entries"]["two_loops"]
+    n, seed, per = e["random_fleet"]
+    f = random_fleet(n, seed, bandwidth_per_loop_hz=per)
+    res = solve_fleet(f, options=COARSE)
+    assert set(res.baselines) == {"equal", "proportional", "p1_equal"}
+    assert "skipped" in res.baselines["p1_equal"]
+    equal = sum(loop_value(f.loop_scenario(i), per) for i in range(n))
+    assert res.baselines["equal"]["total_cost"] == pytest.approx(equal, rel=1e-6)
+    for k in ("equal", "proportional"):
+        b = res.baselines[k]
+        assert b["total_cost"] >= e["optimum"] * (1 - REF_TOL) and b["unstable"] == 0
+        assert b["saved"] == pytest.approx(b["total_cost"] - res.total_cost, rel=1e-12)
+
+
+def test_the_executor_gets_the_callers_workers_and_scheduler(monkeypatch):
+    """``workers`` and ``scheduler`` reach the one executor of a solve (recorded by a double
+    that then works in-process); the servable loops' solve of an infeasible fleet reuses it
+    rather than starting a second one."""
+    from csc_analysis.fleet import distributed
+
+    seen = []
+
+    class Recording(distributed.Executor):
+        def __init__(self, *, workers=None, scheduler=None, **kw):
+            seen.append((workers, scheduler))
+            super().__init__(**kw)
+
+    monkeypatch.setattr(distributed, "Executor", Recording)
+    res = solve_fleet(_fleet(20000.0), workers=3, options=COARSE, baselines=False)
+    assert res.status == "infeasible" and res.allocation is not None
+    solve_fleet(_fleet(20000.0).take([0, 1]), scheduler="tcp://127.0.0.1:1", options=COARSE,
+                baselines=False)
+    assert seen == [(3, None), (None, "tcp://127.0.0.1:1")]
+
+
+@pytest.mark.timeout(60)
+def test_the_p1_cost_keeps_its_options_on_every_path():
+    """``cost="p1"`` (DE designs, two grid points per loop to keep it cheap): the curves
+    have ``points`` points from the least total that meets P1b under the options' capacity
+    variant (the derived closed form here; independent root finding,
+    :func:`known_optima.p1b_need`, times the curve's 1 + 1e-6) to W_0, and an infeasible
+    fleet's servable loops are solved with the same cost as a fleet of those loops alone."""
+    opt = SolveOptions(points=2, variant="derived")
+    f = _fleet(20000.0)
+    res = solve_fleet(f, cost="p1", options=opt, baselines=False)
+    assert res.status == "infeasible" and res.unserved == ("loop-2",)
+    assert res.cost_kind == "de" and res.curves.w.shape == (3, 2)
+    start = [p1b_need(f.loop_scenario(i)) * (1 + 1e-6) for i in range(3)]
+    assert np.allclose(res.curves.w[:, 0], start, rtol=1e-9, atol=0)
+    assert np.all(res.curves.w[:, -1] == f.total_bandwidth_hz)
+    sub = solve_fleet(f.take([0, 1]), cost="p1", options=opt, baselines=False)
+    assert np.array_equal(res.w[:2], sub.w) and np.array_equal(res.cost[:2], sub.cost)
+
+
+@pytest.mark.timeout(60)
+def test_a_loop_out_of_reach_makes_the_shortfall_infinite(partly_served):
+    """The third loop with D_c,max = 1 us: even at NEED_CAP W_0 = 2e10 Hz its least loss is
+    within 1.3e-10 of 1 (:func:`known_optima.least_loss`), so its need is infinite and so is
+    the shortfall; the other two loops get what they get without it."""
+    from csc_analysis.fleet.curves import NEED_CAP
+
+    f0, partly, _ = partly_served
+    f = dataclasses.replace(f0, d_max_s=np.array([*f0.d_max_s[:2], 1e-6]))
+    assert least_loss(f.loop_scenario(2), w0=NEED_CAP * f.total_bandwidth_hz).eps_ref > 1 - 1e-9
+    res = solve_fleet(f, options=COARSE, baselines=False)
+    assert res.status == "infeasible" and res.unserved == ("loop-2",)
+    assert res.w_need[2] == np.inf and res.shortfall_hz == np.inf
+    assert np.array_equal(res.w, partly.w) and np.array_equal(res.cost, partly.cost)
