@@ -224,3 +224,16 @@ def test_a_loop_out_of_reach_makes_the_shortfall_infinite(partly_served):
     assert res.status == "infeasible" and res.unserved == ("loop-2",)
     assert res.w_need[2] == np.inf and res.shortfall_hz == np.inf
     assert np.array_equal(res.w, partly.w) and np.array_equal(res.cost, partly.cost)
+
+
+def test_the_capacity_warning_names_the_variant_in_use():
+    """With the exact capacity (the fleet's default; defined at every bandwidth, so the
+    loops need only 53, 260 and 336 Hz) at W_0 = 500 Hz the third loop is left out; the
+    warning says the design uses the exact capacity, and the closed form's error at the
+    splits is the independent one."""
+    f = _fleet(500.0)
+    res = solve_fleet(f, options=dataclasses.replace(COARSE, variant="exact"), baselines=False)
+    assert res.status == "infeasible" and res.unserved == ("loop-2",)
+    err = [_capacity_error(f.loop_scenario(i), res.w_u[i], res.w_d[i]) for i in range(2)]
+    assert np.allclose(res.capacity_error[:2], err, rtol=1e-6, atol=0) and max(err) > 1e-3
+    assert len(res.warnings) == 1 and "the design uses the exact capacity" in res.warnings[0]
