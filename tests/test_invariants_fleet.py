@@ -147,27 +147,88 @@ def test_bad_cost_names_the_argument():
         solve_fleet(_fleet(20000.0), cost="J", options=COARSE)
 
 
-@pytest.mark.timeout(60)
-def test_default_solve_reports_baselines_no_better_than_the_optimum(monkeypatch):
-    """``baselines`` on by default (the report's call): the equal split costs the sum of
-    each loop's V_i(W_0 / 2), independently computed, and neither it nor the split in
-    proportion to the needs beats the fleet's optimum (``two_loops``, stored); ``saved`` is
-    the baseline's total minus the allocation's. (The DE baseline, ~20 s, is switched off.)"""
+@pytest.fixture(scope="module")
+def default_solve():
+    """``two_loops`` solved with the defaults' baselines (the report's call); the DE
+    baseline (~20 s) is switched off."""
     from csc_analysis.fleet import baselines
 
-    monkeypatch.setattr(baselines, "P1_BASELINE_MAX_LOOPS", 0)
     e = stored_fleets()["entries"]["two_loops"]
     n, seed, per = e["random_fleet"]
     f = random_fleet(n, seed, bandwidth_per_loop_hz=per)
-    res = solve_fleet(f, options=COARSE)
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(baselines, "P1_BASELINE_MAX_LOOPS", 0)
+        t0 = time.perf_counter()
+        res = solve_fleet(f, options=COARSE)
+        elapsed = time.perf_counter() - t0
+    return f, res, elapsed, e
+
+
+@pytest.mark.timeout(60)
+def test_default_solve_reports_baselines_no_better_than_the_optimum(default_solve):
+    """``baselines`` on by default: the equal split costs the sum of each loop's V_i(W_0 /
+    2), independently computed, and neither it nor the split in proportion to the needs
+    beats the fleet's optimum (``two_loops``, stored); ``saved`` is the baseline's total
+    minus the allocation's."""
+    f, res, _, e = default_solve
+    per = e["random_fleet"][2]
     assert set(res.baselines) == {"equal", "proportional", "p1_equal"}
     assert "skipped" in res.baselines["p1_equal"]
-    equal = sum(loop_value(f.loop_scenario(i), per) for i in range(n))
+    equal = sum(loop_value(f.loop_scenario(i), per) for i in range(f.n_loops))
     assert res.baselines["equal"]["total_cost"] == pytest.approx(equal, rel=1e-6)
     for k in ("equal", "proportional"):
         b = res.baselines[k]
         assert b["total_cost"] >= e["optimum"] * (1 - REF_TOL) and b["unstable"] == 0
         assert b["saved"] == pytest.approx(b["total_cost"] - res.total_cost, rel=1e-12)
+
+
+@pytest.mark.timeout(60)
+def test_a_feasible_fleet_reports_its_designs_and_prices(default_solve):
+    """The feasible path's record: the bracket holds the stored optimum, status, nothing
+    unserved, each loop's cost the loss-aware cost at its loss and that loss the least one
+    at its total, its capacity error the closed form's, the warning for it, and the
+    marginal costs -dV_i/dW_i against secants of the independent V_i (``known_optima.
+    loop_value``) over W_i (1 -+ 1e-3): each loop's central one, their median as the
+    price, a bracket that holds every loop's true secants; the time no more than the
+    call's."""
+    from csc_analysis.fleet.curves import PRICE_STEP
+
+    f, res, elapsed, e = default_solve
+    a = res.allocation
+    assert a.lower <= e["optimum"] * (1 + REF_TOL) and a.upper >= e["optimum"] * (1 - REF_TOL)
+    assert a.upper == pytest.approx(float(np.sum(res.cost)), rel=1e-12) == res.total_cost
+    assert a.gap == pytest.approx((a.upper - a.lower) / a.upper, rel=1e-12)
+    assert res.status == ("optimal" if a.gap <= COARSE.gap_tol else "bound")
+    assert a.extra["first_pass_gap"] >= 0 and "dual_segment" not in a.extra
+    assert res.unserved == () and res.shortfall_hz == 0.0 and res.fleet is f
+    assert res.stable.dtype == bool and res.stable.all() and res.executor == "in-process"
+    assert 0 < res.seconds <= elapsed and res.variant == "derived"
+    assert res.convex.shape == (2,) and res.cost_kind == res.curves.kind == "certified"
+    right, left = np.zeros(2), np.zeros(2)
+    for i in range(2):
+        sc, w = f.loop_scenario(i), res.w[i]
+        ll = least_loss(sc, w0=w)
+        assert ll.eps_ref - ll.eps_tol <= res.loss[i] * (1 + 1e-12)
+        assert res.loss[i] <= ll.eps_ref * (1 + 1e-6)
+        assert res.cost[i] == pytest.approx(loss_aware_cost(sc, res.loss[i]), rel=1e-8)
+        assert res.cost[i] * 0.99 <= res.cost_lower[i] <= res.cost[i]
+        assert res.w_u[i] + res.w_d[i] == pytest.approx(w, rel=1e-15)
+        assert res.capacity_error[i] == pytest.approx(
+            _capacity_error(sc, res.w_u[i], res.w_d[i]), rel=1e-6)
+        d = PRICE_STEP * w
+        v = loop_value(sc, w)
+        right[i] = (v - loop_value(sc, w + d)) / d
+        left[i] = (loop_value(sc, w - d) - v) / d
+    assert res.warnings == capacity_warnings(f, res.capacity_error, "derived")
+    assert (len(res.warnings) == 1) == bool(np.any(res.capacity_error > CAPACITY_WARN))
+    # the package's secants use the certified upper ends of V at W (1 -+ 1e-3) (a 64-point
+    # loss table here: ~1e-7 above V), so its right secants are below the true ones and its
+    # left ones above: the bracket contains the true secants, ~1e-3 wider
+    lo, hi = res.marginal_price_bracket
+    assert lo <= right.min() * (1 + 1e-9) and hi >= left.max() * (1 - 1e-9)
+    assert lo >= right.min() * (1 - 1e-2) and hi <= left.max() * (1 + 1e-2)
+    assert np.allclose(res.marginal, 0.5 * (right + left), rtol=1e-3, atol=0)
+    assert res.marginal_price == float(np.median(res.marginal))
 
 
 def test_the_executor_gets_the_callers_workers_and_scheduler(monkeypatch):
