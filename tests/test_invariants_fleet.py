@@ -269,6 +269,8 @@ def test_the_p1_cost_keeps_its_options_on_every_path():
     assert np.all(res.curves.w[:, -1] == f.total_bandwidth_hz)
     sub = solve_fleet(f.take([0, 1]), cost="p1", options=opt, baselines=False)
     assert np.array_equal(res.w[:2], sub.w) and np.array_equal(res.cost[:2], sub.cost)
+    # no refinement pass on DE curves (the passes evaluate loss-aware costs)
+    assert sub.curves.w.shape == (2, 2) and sub.curves.kind == "de"
 
 
 @pytest.mark.timeout(60)
