@@ -7,6 +7,8 @@ References: the one-state closed forms of ``tests/known_optima.py``; P1's scale 
 
 from __future__ import annotations
 
+import time
+
 import pytest
 from known_optima import SCALAR, least_loss, scalar_optimum, scenario
 
@@ -49,3 +51,35 @@ def test_instance_of_a_batch_and_a_cost_below_one():
 def test_refuses_what_is_not_a_problem():
     with pytest.raises(InvalidArgumentError, match="problem must be a P1Problem, got str"):
         gain_relaxation_bound("P1")
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("obbt", [False, True])
+def test_record_of_a_branched_bound_on_a_stored_optimum(obbt):
+    """``two_state`` (J* stored to 1e-9, ``tests/data/known_optima.json``), the cutoff 0.1 %
+    above J*, a 0.2 % target: the bound ends below J* and within the target, with and
+    without the root's bound tightening (``obbt``, off by default: a tightened box must
+    still hold the optimum); the record's fields: the gap of the given upper bound, the
+    loss at or below the least loss's lower end (the cheap bracket is ~1e-7 below it), the
+    root's bound below the final one, the nodes within the budget, the time within the
+    call's, the loss record and the kept constraints."""
+    from known_optima import stored
+
+    from csc_analysis.bounds.gain_branch import KEPT_CONSTRAINTS
+    from csc_analysis.bounds.loss_reduction import REACHABLE
+
+    e = stored()["entries"]["two_state"]
+    prob = P1Problem.from_scenario(scenario(e["overrides"]))
+    up = 1.001 * e["upper"]
+    t0 = time.perf_counter()
+    gb = gain_relaxation_bound(prob, upper=up, target_gap=2e-3, max_nodes=64, obbt=obbt)
+    elapsed = time.perf_counter() - t0
+    assert gb.status == TARGET and gb.reason == "" and gb.kind == "bound"
+    assert up * (1 - 2e-3) <= gb.value <= e["lower"]
+    assert gb.upper == up and gb.gap == pytest.approx((up - gb.value) / up, rel=1e-12)
+    eps_lo = e["eps_ref"] - e["eps_tol"]
+    assert eps_lo - 1e-6 <= gb.eps <= eps_lo
+    assert gb.loss.status == REACHABLE and gb.loss.eps_lower == gb.eps
+    assert gb.root_value <= gb.value and 1 <= gb.nodes <= 64 and gb.solves >= 1
+    assert gb.unsolved == 0 and 0 < gb.seconds <= elapsed
+    assert gb.kept_constraints == KEPT_CONSTRAINTS
