@@ -200,6 +200,7 @@ def test_a_feasible_fleet_reports_its_designs_and_prices(default_solve):
     assert a.gap == pytest.approx((a.upper - a.lower) / a.upper, rel=1e-12)
     assert res.status == ("optimal" if a.gap <= COARSE.gap_tol else "bound")
     assert a.extra["first_pass_gap"] >= 0 and "dual_segment" not in a.extra
+    assert a.extra["response_passes"] == 0  # no refinement pass: no response pass either
     assert res.unserved == () and res.shortfall_hz == 0.0 and res.fleet is f
     assert res.stable.dtype == bool and res.stable.all() and res.executor == "in-process"
     assert 0 < res.seconds <= elapsed and res.variant == "derived"
@@ -300,3 +301,26 @@ def test_the_capacity_warning_names_the_variant_in_use():
     err = [_capacity_error(f.loop_scenario(i), res.w_u[i], res.w_d[i]) for i in range(2)]
     assert np.allclose(res.capacity_error[:2], err, rtol=1e-6, atol=0) and max(err) > 1e-3
     assert len(res.warnings) == 1 and "the design uses the exact capacity" in res.warnings[0]
+
+
+@pytest.mark.timeout(60)
+def test_identical_loops_where_every_response_sits_on_its_allocation():
+    """Two Table II loops sharing 2 MHz, one uniform refinement pass of 4 points: a response
+    pass finds every loop's dual best response on its allocation's segment and stops there.
+    Identical loops get equal shares (the allocation moves identical loops identically) and,
+    their curves convex, the equal split is optimal: the bracket holds 2 V(1 MHz), V from
+    ``known_optima.loop_value``."""
+    from csc_analysis.fleet.scenario import fleet_from_scenarios
+    from csc_analysis.scenario import table2
+
+    sc = table2()
+    f = fleet_from_scenarios([sc, sc], 2e6)
+    opt = SolveOptions(points=8, refine=((4, 1.25),), graded=None, loss_points=64,
+                       variant="derived")
+    res = solve_fleet(f, options=opt, baselines=False)
+    a = res.allocation
+    assert 1 <= a.extra["response_passes"] <= opt.response_passes and res.convex.all()
+    assert res.w[0] == res.w[1] == pytest.approx(1e6, rel=1e-9)
+    j = 2 * loop_value(f.loop_scenario(0), 1e6)
+    assert a.lower <= j * (1 + REF_TOL) and a.upper >= j * (1 - REF_TOL)
+    assert a.upper == pytest.approx(float(np.sum(res.cost)), rel=1e-12)
