@@ -20,6 +20,7 @@ Hz), at W_0 = 100 Hz no loop fits.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import time
 
 import numpy as np
@@ -324,3 +325,45 @@ def test_identical_loops_where_every_response_sits_on_its_allocation():
     j = 2 * loop_value(f.loop_scenario(0), 1e6)
     assert a.lower <= j * (1 + REF_TOL) and a.upper >= j * (1 - REF_TOL)
     assert a.upper == pytest.approx(float(np.sum(res.cost)), rel=1e-12)
+
+
+def _enumerate_grid(curves, w0):
+    """Least sum of the upper curves over one grid point per loop within w0 (exhaustive)."""
+    n, g = curves.w.shape
+    best = np.inf
+    for ks in itertools.product(range(g), repeat=n):
+        idx = (np.arange(n), np.array(ks))
+        if curves.w[idx].sum() <= w0:
+            best = min(best, float(curves.hi[idx].sum()))
+    return best
+
+
+def test_allocate_records_the_knapsack_it_ran():
+    """Non-convex synthetic curves (random drops) with costs below 1: the knapsack runs,
+    its pair is recorded as the knapsack itself computes it, its allocation is taken
+    (cheaper than the dual's), the lower end is at least its relaxation and at most the
+    enumerated grid optimum, the gap is the record's rule; above the memory cap it is
+    skipped and said so."""
+    from csc_analysis.fleet.allocate import allocate, knapsack
+    from csc_analysis.fleet.curves import Curves
+
+    rng = np.random.default_rng(21)  # one where the knapsack beats the dual on both ends
+    n, g = 3, 7
+    w = np.sort(rng.uniform(1, 10, (n, g)), axis=1)
+    drops = rng.uniform(0, 10, (n, g)) * (rng.uniform(size=(n, g)) < 0.5)
+    v = 1e-3 * (100 - np.cumsum(drops, axis=1))
+    curves = Curves(w, v, v, w[:, 0], w[:, 0] * 0)
+    w0 = float(np.sum(w[:, 3]))
+    brute = _enumerate_grid(curves, w0)
+    dual = allocate(curves, w0, convex=np.zeros(n, bool), fallback=False)
+    out = allocate(curves, w0, convex=np.zeros(n, bool), gap_tol=0.0, knapsack_units=20000)
+    _, _, ku, kl = knapsack(curves, w0, units=20000)
+    assert out.extra["knapsack"] == {"upper": ku, "lower": kl, "units": 20000}
+    assert ku < dual.upper and out.method == "knapsack" and out.upper == ku < 1.0
+    assert np.sum(out.w) <= w0 and out.upper == pytest.approx(float(np.sum(out.cost)))
+    assert kl > dual.lower and out.lower == kl <= brute + 1e-12
+    assert out.gap == pytest.approx((out.upper - out.lower) / out.upper, rel=1e-12)
+    skipped = allocate(curves, w0, convex=np.zeros(n, bool), gap_tol=0.0,
+                       knapsack_units=20_000_000)
+    assert skipped.extra["knapsack"] == "skipped: N x units above the memory cap"
+    assert skipped.method == "dual" and skipped.upper == dual.upper
