@@ -321,6 +321,8 @@ def test_identical_loops_where_every_response_sits_on_its_allocation():
     res = solve_fleet(f, options=opt, baselines=False)
     a = res.allocation
     assert 1 <= a.extra["response_passes"] <= opt.response_passes and res.convex.all()
+    # the record after a response pass: the dual's price and history, the method
+    assert a.dual_price > 0 and a.history.shape[1] == 3 and a.method == "dual"
     assert res.w[0] == res.w[1] == pytest.approx(1e6, rel=1e-9)
     j = 2 * loop_value(f.loop_scenario(0), 1e6)
     assert a.lower <= j * (1 + REF_TOL) and a.upper >= j * (1 - REF_TOL)
