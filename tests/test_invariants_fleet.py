@@ -273,6 +273,12 @@ def test_the_p1_cost_keeps_its_options_on_every_path():
     assert np.array_equal(res.w[:2], sub.w) and np.array_equal(res.cost[:2], sub.cost)
     # no refinement pass on DE curves (the passes evaluate loss-aware costs)
     assert sub.curves.w.shape == (2, 2) and sub.curves.kind == "de"
+    # the closed form's capacity error at each design's split; no marginal prices
+    for i in range(2):
+        assert sub.capacity_error[i] == pytest.approx(
+            _capacity_error(f.loop_scenario(i), sub.w_u[i], sub.w_d[i]), rel=1e-6)
+    assert np.all(np.isnan(sub.marginal)) and sub.marginal_price is None
+    assert sub.marginal_price_bracket is None
 
 
 @pytest.mark.timeout(60)
@@ -302,6 +308,11 @@ def test_the_capacity_warning_names_the_variant_in_use():
     err = [_capacity_error(f.loop_scenario(i), res.w_u[i], res.w_d[i]) for i in range(2)]
     assert np.allclose(res.capacity_error[:2], err, rtol=1e-6, atol=0) and max(err) > 1e-3
     assert len(res.warnings) == 1 and "the design uses the exact capacity" in res.warnings[0]
+    # the same on the feasible path: the two loops alone fit in 500 Hz
+    sub = solve_fleet(f.take([0, 1]), options=dataclasses.replace(COARSE, variant="exact"),
+                      baselines=False)
+    assert sub.status != "infeasible" and sub.capacity_error.max() > CAPACITY_WARN
+    assert len(sub.warnings) == 1 and "the design uses the exact capacity" in sub.warnings[0]
 
 
 @pytest.mark.timeout(60)
