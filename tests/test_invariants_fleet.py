@@ -380,3 +380,15 @@ def test_allocate_records_the_knapsack_it_ran():
                        knapsack_units=20_000_000)
     assert skipped.extra["knapsack"] == "skipped: N x units above the memory cap"
     assert skipped.method == "dual" and skipped.upper == dual.upper
+
+
+def test_loops_at_their_need_have_no_marginal_price(need):
+    """W_0 = the two smaller needs (independent) plus 2e-6 of their sum: each loop sits
+    within 0.012 Hz of its need, where V_i has no derivative to equal a price, so no loop
+    is strictly inside (need, W_0) and no marginal price is reported."""
+    w0 = float(need[:2].sum()) * (1 + 2e-6)
+    res = solve_fleet(_fleet(w0).take([0, 1]), options=COARSE, baselines=False)
+    assert res.status != "infeasible"
+    assert np.all(res.w >= need[:2]) and np.all(res.w <= need[:2] + 2e-6 * need[:2].sum())
+    assert res.marginal_price is None and res.marginal_price_bracket is None
+    assert np.all(np.isnan(res.marginal))
