@@ -31,7 +31,8 @@ from csc_analysis.errors import InvalidArgumentError
 from csc_analysis.fleet import SolveOptions, random_fleet, solve_fleet
 from csc_analysis.fleet.curves import CAPACITY_WARN
 from csc_analysis.fleet.solve import capacity_warnings
-from csc_analysis.model.links import effective_capacity
+from csc_analysis.model.links import effective_capacity, service_rate
+from csc_analysis.model.queues import packet_loss
 
 #: a coarse solve (about 0.05 s once the 64-point cost table exists): the bracket is wide
 #: (~15 %) but must hold; the references size the loops with the derived closed form
@@ -98,7 +99,9 @@ def test_infeasible_fleet_serves_the_loops_that_fit(partly_served, need):
         assert ll.eps_ref - ll.eps_tol <= res.loss[i] * (1 + 1e-12)
         assert res.loss[i] <= ll.eps_ref * (1 + 1e-6)
         assert res.cost[i] == pytest.approx(loss_aware_cost(sc, res.loss[i]), rel=1e-8)
-        assert res.cost[i] * 0.99 <= res.cost_lower[i] <= res.cost[i]
+        # the certified lower end of V_i(W_i) is below V's lower reference, c(eps* lower)
+        assert res.cost[i] * 0.99 <= res.cost_lower[i] <= loss_aware_cost(
+            sc, ll.eps_ref - ll.eps_tol) * (1 + 1e-12)
         assert res.capacity_error[i] == pytest.approx(
             _capacity_error(sc, res.w_u[i], res.w_d[i]), rel=1e-6)
     assert np.any(res.capacity_error[:2] > CAPACITY_WARN)
@@ -213,7 +216,9 @@ def test_a_feasible_fleet_reports_its_designs_and_prices(default_solve):
         assert ll.eps_ref - ll.eps_tol <= res.loss[i] * (1 + 1e-12)
         assert res.loss[i] <= ll.eps_ref * (1 + 1e-6)
         assert res.cost[i] == pytest.approx(loss_aware_cost(sc, res.loss[i]), rel=1e-8)
-        assert res.cost[i] * 0.99 <= res.cost_lower[i] <= res.cost[i]
+        # the certified lower end of V_i(W_i) is below V's lower reference, c(eps* lower)
+        assert res.cost[i] * 0.99 <= res.cost_lower[i] <= loss_aware_cost(
+            sc, ll.eps_ref - ll.eps_tol) * (1 + 1e-12)
         assert res.w_u[i] + res.w_d[i] == pytest.approx(w, rel=1e-15)
         assert res.capacity_error[i] == pytest.approx(
             _capacity_error(sc, res.w_u[i], res.w_d[i]), rel=1e-6)
@@ -273,10 +278,16 @@ def test_the_p1_cost_keeps_its_options_on_every_path():
     assert np.array_equal(res.w[:2], sub.w) and np.array_equal(res.cost[:2], sub.cost)
     # no refinement pass on DE curves (the passes evaluate loss-aware costs)
     assert sub.curves.w.shape == (2, 2) and sub.curves.kind == "de"
-    # the closed form's capacity error at each design's split; no marginal prices
+    # each design's loss is its split's under the derived capacity (Theorems 1-2, public
+    # API), its capacity error the closed form's there; no marginal prices
     for i in range(2):
+        sc = f.loop_scenario(i)
+        mu = [service_rate(w, link.params, "derived") for w, link in
+              ((sub.w_u[i], sc.uplink), (sub.w_d[i], sc.downlink))]
+        assert sub.loss[i] == pytest.approx(float(packet_loss(*mu, sc.network.d_max_s)),
+                                            rel=1e-9)
         assert sub.capacity_error[i] == pytest.approx(
-            _capacity_error(f.loop_scenario(i), sub.w_u[i], sub.w_d[i]), rel=1e-6)
+            _capacity_error(sc, sub.w_u[i], sub.w_d[i]), rel=1e-6)
     assert np.all(np.isnan(sub.marginal)) and sub.marginal_price is None
     assert sub.marginal_price_bracket is None
 
@@ -392,3 +403,18 @@ def test_loops_at_their_need_have_no_marginal_price(need):
     assert np.all(res.w >= need[:2]) and np.all(res.w <= need[:2] + 2e-6 * need[:2].sum())
     assert res.marginal_price is None and res.marginal_price_bracket is None
     assert np.all(np.isnan(res.marginal))
+
+
+def test_a_fleet_scaled_below_unit_cost_keeps_its_bracket(default_solve):
+    """Every loop's initial state times 1e-4: each V_i scales by 1e-8 (x0' P*(eps) x0), so
+    the allocation is the same and both ends and the gap of the bracket scale exactly;
+    the costs are then below 1 (the gap's rule has no threshold at 1)."""
+    f, res, _, _ = default_solve
+    s = 1e-4
+    small = solve_fleet(dataclasses.replace(f, initial_state=f.initial_state * s),
+                        options=COARSE, baselines=False)
+    a, b = res.allocation, small.allocation
+    assert b.upper < 1.0 and np.allclose(small.w, res.w, rtol=1e-9, atol=0)
+    assert b.upper == pytest.approx(s * s * a.upper, rel=1e-9)
+    assert b.lower == pytest.approx(s * s * a.lower, rel=1e-9)
+    assert b.gap == pytest.approx(a.gap, rel=1e-6) and small.status == res.status
