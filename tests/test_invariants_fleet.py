@@ -205,6 +205,8 @@ def test_a_feasible_fleet_reports_its_designs_and_prices(default_solve):
     assert res.status == ("optimal" if a.gap <= COARSE.gap_tol else "bound")
     assert a.extra["first_pass_gap"] >= 0 and "dual_segment" not in a.extra
     assert a.extra["response_passes"] == 0  # no refinement pass: no response pass either
+    assert np.array_equal(a.cost, res.cost) and a.method == "dual"
+    assert a.dual_price > 0 and a.history.shape[1] == 3
     assert res.unserved == () and res.shortfall_hz == 0.0 and res.fleet is f
     assert res.stable.dtype == bool and res.stable.all() and res.executor == "in-process"
     assert 0 < res.seconds <= elapsed and res.variant == "derived"
@@ -349,6 +351,7 @@ def test_identical_loops_where_every_response_sits_on_its_allocation():
     j = 2 * loop_value(f.loop_scenario(0), 1e6)
     assert a.lower <= j * (1 + REF_TOL) and a.upper >= j * (1 - REF_TOL)
     assert a.upper == pytest.approx(float(np.sum(res.cost)), rel=1e-12)
+    assert res.status == ("optimal" if a.gap <= opt.gap_tol else "bound") == "optimal"
 
 
 def _enumerate_grid(curves, w0):
