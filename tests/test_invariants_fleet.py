@@ -120,8 +120,9 @@ def test_infeasible_fleet_reports_what_the_servable_loops_get(partly_served):
     same allocation, bracket, designs and marginal prices (the infeasible fleet's result is
     that solve's, plus the unserved loop)."""
     f, res, _ = partly_served
+    t0 = time.perf_counter()
     sub = solve_fleet(f.take([0, 1]), baselines=False, options=COARSE)
-    assert sub.status in ("optimal", "bound")
+    assert sub.status in ("optimal", "bound") and 0 < sub.seconds <= time.perf_counter() - t0
     for name in ("w", "w_u", "loss", "cost", "cost_lower", "capacity_error", "marginal"):
         assert np.array_equal(getattr(res, name)[:2], getattr(sub, name)), name
     assert res.allocation.lower == sub.allocation.lower
