@@ -83,3 +83,18 @@ def test_record_of_a_branched_bound_on_a_stored_optimum(obbt):
     assert gb.root_value <= gb.value and 1 <= gb.nodes <= 64 and gb.solves >= 1
     assert gb.unsolved == 0 and 0 < gb.seconds <= elapsed
     assert gb.kept_constraints == KEPT_CONSTRAINTS
+
+
+def test_early_answers_carry_no_search():
+    """rho 0.1 % below the analytic floor (``known_optima.scalar_optimum``): infeasible
+    before any box is solved, and no gap even with an upper bound; the loss is the cheap
+    bracket's lower end, at most ~1e-7 below the least loss's."""
+    sc = scenario(SCALAR)
+    ll = least_loss(sc)
+    floor = scalar_optimum(sc, ll.eps_ref).floor
+    prob = P1Problem.from_scenario(sc.with_overrides({"control.rho": floor * (1 - 1e-3)}))
+    gb = gain_relaxation_bound(prob, upper=1e6)
+    assert gb.status == "infeasible" and gb.value == float("inf") and "floor" in gb.reason
+    assert gb.gap != gb.gap and gb.upper == 1e6 and gb.root_value != gb.root_value
+    assert (gb.nodes, gb.solves, gb.unsolved) == (0, 0, 0)
+    assert ll.eps_ref - ll.eps_tol - 1e-6 <= gb.eps <= ll.eps_ref - ll.eps_tol
