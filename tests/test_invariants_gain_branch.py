@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 
 import pytest
-from known_optima import SCALAR, least_loss, scalar_optimum, scenario
+from known_optima import SCALAR, least_loss, p1b_need, scalar_optimum, scenario
 
 from csc_analysis.bounds.gain_branch import ROOT_ONLY, TARGET, gain_relaxation_bound
 from csc_analysis.errors import InvalidArgumentError
@@ -88,7 +88,8 @@ def test_record_of_a_branched_bound_on_a_stored_optimum(obbt):
 def test_early_answers_carry_no_search():
     """rho 0.1 % below the analytic floor (``known_optima.scalar_optimum``): infeasible
     before any box is solved, and no gap even with an upper bound; the loss is the cheap
-    bracket's lower end, at most ~1e-7 below the least loss's."""
+    bracket's lower end, at most ~1e-7 below the least loss's. W_0 at half the least total
+    that meets P1b (``known_optima.p1b_need``): no split, said so, nothing solved."""
     sc = scenario(SCALAR)
     ll = least_loss(sc)
     floor = scalar_optimum(sc, ll.eps_ref).floor
@@ -98,3 +99,10 @@ def test_early_answers_carry_no_search():
     assert gb.gap != gb.gap and gb.upper == 1e6 and gb.root_value != gb.root_value
     assert (gb.nodes, gb.solves, gb.unsolved) == (0, 0, 0)
     assert ll.eps_ref - ll.eps_tol - 1e-6 <= gb.eps <= ll.eps_ref - ll.eps_tol
+    # W_0 at half the least total that meets P1b (independent root finding): no split
+    w0 = 0.5 * p1b_need(sc)
+    far = P1Problem.from_scenario(sc.with_overrides({"network.total_bandwidth_hz": w0}))
+    gf = gain_relaxation_bound(far, upper=1e6)
+    assert gf.status == "infeasible" and gf.value == float("inf") and gf.gap != gf.gap
+    assert gf.reason.startswith("no feasible bandwidth split: ") and len(gf.reason) > 29
+    assert (gf.nodes, gf.solves) == (0, 0) and gf.loss.status == "infeasible"
