@@ -173,9 +173,9 @@ def gain_relaxation_bound(problem: P1Problem, *, upper: float | None = None,
     if loss.status != REACHABLE:
         return result(nan, UNKNOWN, reason=f"bandwidth part: {loss.reason}")
     eps = float(loss.eps_lower)
-    d = reduced_data(prob, eps)
-    if d.scale == 0:
+    if not np.any(prob.estimate[0]):  # before reduced_data, which divides by |X^_0|_P^2
         return result(0.0, TARGET, eps, reason="X^_0 = 0: J = 0")
+    d = reduced_data(prob, eps)
     floor = rate_floor(d)
     if floor > d.rho * (1 + 1e-12):
         return result(np.inf, INFEASIBLE, eps, reason=f"Theorem 4's gain-independent floor "
