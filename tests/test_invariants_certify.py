@@ -261,7 +261,7 @@ def test_a_zero_estimate_is_answered_not_crashed_on(loss):
     assert np.all(ev.cost == 0) and not ev.feasible.any()
     gb = gain_relaxation_bound(prob, upper=5.0)
     assert gb.status == "target" and gb.value == 0.0 and gb.reason == "X^_0 = 0: J = 0"
-    assert (gb.nodes, gb.solves) == (0, 0) and gb.gap == 1.0
+    assert (gb.nodes, gb.solves) == (0, 0) and gb.gap == 1.0 and gb.eps == gb.loss.eps_lower
     res = certify_p1(prob, cross_check=False)
     assert res.status == INFEASIBLE and res.solver_status == "not run" and "0/0" in res.reason
     ms = certify_p1(P1Problem.from_scenario(sc.with_overrides(
