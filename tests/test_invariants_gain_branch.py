@@ -106,3 +106,27 @@ def test_early_answers_carry_no_search():
     assert gf.status == "infeasible" and gf.value == float("inf") and gf.gap != gf.gap
     assert gf.reason.startswith("no feasible bandwidth split: ") and len(gf.reason) > 29
     assert (gf.nodes, gf.solves) == (0, 0) and gf.loss.status == "infeasible"
+
+
+@pytest.mark.timeout(60)
+def test_a_cutoff_below_the_optimum_and_an_unsolved_root(monkeypatch):
+    """``two_state`` with the cutoff at half its stored J*: no design is below it, the root
+    relaxation under the cutoff is infeasible, and the bound is the cutoff itself (<= J*),
+    said so, after one box. Then every relaxation "unknown" (the solver wrapped): no bound,
+    and the unsolved root counted once (its four widened tries are its solves)."""
+    from known_optima import stored
+
+    from csc_analysis.bounds import gain_relaxation as gr
+
+    e = stored()["entries"]["two_state"]
+    prob = P1Problem.from_scenario(scenario(e["overrides"]))
+    half = 0.5 * e["lower"]
+    gb = gain_relaxation_bound(prob, upper=half)
+    assert gb.status == TARGET and gb.value == half == gb.root_value and gb.gap == 0.0
+    assert gb.reason == "the root relaxation is infeasible under the cutoff J <= upper"
+    assert gb.nodes == 1 and gb.solves == 0 and gb.unsolved == 0  # the cost caps decide
+    monkeypatch.setattr(gr.GainRelaxationProgram, "solve",
+                        lambda self, *a, **k: ("unknown", float("nan"), None))
+    un = gain_relaxation_bound(prob, upper=e["upper"])
+    assert un.status == "unknown" and un.value != un.value and un.nodes == 1
+    assert un.unsolved == 1 and un.solves == 4  # WIDEN, 5 WIDEN, 0, 20 WIDEN, then SCS
