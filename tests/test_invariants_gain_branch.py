@@ -125,8 +125,25 @@ def test_a_cutoff_below_the_optimum_and_an_unsolved_root(monkeypatch):
     assert gb.status == TARGET and gb.value == half == gb.root_value and gb.gap == 0.0
     assert gb.reason == "the root relaxation is infeasible under the cutoff J <= upper"
     assert gb.nodes == 1 and gb.solves == 0 and gb.unsolved == 0  # the cost caps decide
+    root = gain_relaxation_bound(prob)  # no upper bound: the root only
+    assert root.status == "root_only" and root.reason == "no upper bound: root only"
+    assert root.value <= e["lower"] and root.nodes == 1 and root.gap != root.gap
     monkeypatch.setattr(gr.GainRelaxationProgram, "solve",
                         lambda self, *a, **k: ("unknown", float("nan"), None))
     un = gain_relaxation_bound(prob, upper=e["upper"])
     assert un.status == "unknown" and un.value != un.value and un.nodes == 1
+    assert un.reason == "the root relaxation was not solved"
     assert un.unsolved == 1 and un.solves == 4  # WIDEN, 5 WIDEN, 0, 20 WIDEN, then SCS
+
+
+def test_between_floor_and_threshold_the_root_relaxation_is_infeasible():
+    """One state at D_c,max = 0.15 s (``known_optima.scalar_optimum``: floor 0.288,
+    threshold 0.514): halfway between them P1 is infeasible (no gain in the box meets
+    P1c), and so is the root relaxation, without an upper bound; said so, after one box."""
+    sc = scenario({**SCALAR, "network.d_max_s": 0.15})
+    ll = least_loss(sc)
+    o = scalar_optimum(sc, ll.eps_ref)
+    rho = 0.5 * (o.floor + o.threshold)
+    gb = gain_relaxation_bound(P1Problem.from_scenario(sc.with_overrides({"control.rho": rho})))
+    assert gb.status == "infeasible" and gb.value == float("inf") and gb.nodes == 1
+    assert gb.reason == "the root relaxation is infeasible, hence P1 is (solver's claim)"
