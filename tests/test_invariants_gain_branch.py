@@ -147,3 +147,17 @@ def test_between_floor_and_threshold_the_root_relaxation_is_infeasible():
     gb = gain_relaxation_bound(P1Problem.from_scenario(sc.with_overrides({"control.rho": rho})))
     assert gb.status == "infeasible" and gb.value == float("inf") and gb.nodes == 1
     assert gb.reason == "the root relaxation is infeasible, hence P1 is (solver's claim)"
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("obbt", [False, True])
+def test_a_cutoff_a_hair_above_the_optimum_keeps_the_bound_below_it(obbt):
+    """One state at rho 0.9 (closed form), the cutoff 1e-9 above J* and a target of 1e-12:
+    the boxes' values carry the relaxation's margin, so however far the search goes the
+    bound stays at or below J*, with and without the root's tightening."""
+    sc = scenario(SCALAR).with_overrides({"control.rho": 0.9})
+    ll = least_loss(sc)
+    j = scalar_optimum(sc, ll.eps_ref).j_star
+    gb = gain_relaxation_bound(P1Problem.from_scenario(sc), upper=j * (1 + 1e-9),
+                               target_gap=1e-12, max_nodes=8, obbt=obbt)
+    assert gb.value <= j * (1 + 1e-13), (gb.value / j - 1, gb.status)
