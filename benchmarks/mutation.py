@@ -8,6 +8,9 @@ after the other in the order given, one mutant at a time (``--max-children 1``),
 optional time budget (a later run on the same ``--work`` continues with the mutants not yet
 checked; a fresh ``--work`` is needed to pick up tests added since the copy was made).
 mutmut runs, for each mutant, only the selected tests that execute the mutated function.
+The scratch copy has no wall-clock limit per test (:data:`NO_WALL_CLOCK_LIMIT`: a loaded
+machine would turn pytest-timeout's failures into false kills); mutmut's CPU-time limit
+per mutant remains.
 Results stay in the scratch directory (``mutmut results --all true`` there, ``mutmut show
 <name>`` for a diff); the summary per group is printed and written to ``summary.json``.
 
