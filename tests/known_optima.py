@@ -870,3 +870,13 @@ def least_need(sc, w_hi: float, crit: float = 1.0, iters: int = 60) -> float:
         mid = 0.5 * (lo + hi)
         lo, hi = (lo, mid) if ok(mid) else (mid, hi)
     return hi
+
+
+INFEASIBLE_FLEET_DATA = Path(__file__).parent / "data" / "fleet_infeasible_optima.json"
+
+
+def stored_infeasible_fleet() -> dict:
+    """The servable loops' optimum of an infeasible fleet (``tests/test_invariants_fleet.py``;
+    its own file, with the command that computed it: ``benchmarks/reference_optima.py
+    --fleets`` rewrites ``fleet_optima.json``)."""
+    return json.loads(INFEASIBLE_FLEET_DATA.read_text())["entries"]["infeasible_fleet"]

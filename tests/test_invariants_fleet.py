@@ -1,16 +1,21 @@
-"""Invariants of ``fleet.solve.solve_fleet`` that the bracket tests do not see (issue 23,
-item 4: killers of the mutation run's survivors, ``benchmarks/README.md``): the infeasible
-fleet's path, where the servable loops share W_0 and the others are named.
+"""Invariants of ``fleet.solve.solve_fleet`` and ``fleet.allocate.allocate`` that the
+bracket tests do not see (issue 23, item 4: killers of the mutation run's survivors,
+``benchmarks/README.md``): the infeasible fleet's path, where the servable loops share W_0
+and the others are named; the feasible path's record (designs, capacity errors, marginal
+prices, baselines); the options on every path (p1 cost, executor); the response passes;
+the knapsack's record.
 
 References, none from the fleet code: each loop's least need (``tests/data/fleet_optima.json``
-``three_loops``: P1b's conditions by root finding, an independent bisection); the optimum of
-the two servable loops of that fleet at W_0 = 20 kHz (``infeasible_fleet``: V_i(W) =
-x0'P*(eps*(W))x0 with the least loss by grid and Brent on the budget line and P* by the
-modified Riccati iteration, a 121-point scan of the first loop's share and bounded Brent;
-a feasible allocation's value, so >= the optimum; the package's own default solve is
-within 1.3e-9 of it); the least loss at a loop's total (:func:`known_optima.least_loss`),
-the loss-aware cost at a loss (:func:`known_optima.loss_aware_cost`), and the closed form's
-capacity error from the public Theorem 1 functions (``derived`` against ``exact``).
+``three_loops``: P1b's conditions by root finding, an independent bisection) and the
+two-loop optimum (``two_loops``); the optimum of the two servable loops of ``three_loops``
+at W_0 = 20 kHz (``tests/data/fleet_infeasible_optima.json``: V_i(W) = x0'P*(eps*(W))x0
+with the least loss by grid and Brent on the budget line and P* by the modified Riccati
+iteration, a 121-point scan of the first loop's share and bounded Brent; a feasible
+allocation's value, so >= the optimum; the package's own default solve is within 1.3e-9
+of it); the least loss at a loop's total (:func:`known_optima.least_loss`), the
+loss-aware cost at a loss (:func:`known_optima.loss_aware_cost`), V_i itself
+(:func:`known_optima.loop_value`, also for secants), the closed form's capacity error and
+a split's loss from the public Theorem 1-2 functions, exhaustive enumeration of a grid.
 
 The loops of ``random_fleet(3, 11)`` need 118.8, 5661.0 and 18306.7 Hz: at W_0 = 20 kHz the
 largest servable set (by increasing need) is the first two (5779.8 Hz; all three need 24087
@@ -25,7 +30,14 @@ import time
 
 import numpy as np
 import pytest
-from known_optima import least_loss, loop_value, loss_aware_cost, p1b_need, stored_fleets
+from known_optima import (
+    least_loss,
+    loop_value,
+    loss_aware_cost,
+    p1b_need,
+    stored_fleets,
+    stored_infeasible_fleet,
+)
 
 from csc_analysis.errors import InvalidArgumentError
 from csc_analysis.fleet import SolveOptions, random_fleet, solve_fleet
@@ -108,7 +120,7 @@ def test_infeasible_fleet_serves_the_loops_that_fit(partly_served, need):
     assert res.warnings == capacity_warnings(f, res.capacity_error, "derived")
     assert len(res.warnings) == 1 and "2 of 3 loops" in res.warnings[0]
     a = res.allocation
-    j = stored_fleets()["entries"]["infeasible_fleet"]["optimum"]
+    j = stored_infeasible_fleet()["optimum"]
     assert a.lower <= j * (1 + REF_TOL) and a.upper >= j * (1 - REF_TOL)
     assert a.upper == pytest.approx(float(np.sum(res.cost[:2])), rel=1e-12)
     assert a.gap == pytest.approx((a.upper - a.lower) / a.upper, rel=1e-12)
