@@ -125,6 +125,12 @@ def test_a_cutoff_below_the_optimum_and_an_unsolved_root(monkeypatch):
     assert gb.status == TARGET and gb.value == half == gb.root_value and gb.gap == 0.0
     assert gb.reason == "the root relaxation is infeasible under the cutoff J <= upper"
     assert gb.nodes == 1 and gb.solves == 0 and gb.unsolved == 0  # the cost caps decide
+    # the cutoff 0.1 % below J*: the root is feasible, every box below it is pruned in turn,
+    # and the bound is the cutoff; a 1e-9 target in 4 boxes: the node budget ends it
+    near = gain_relaxation_bound(prob, upper=0.999 * e["lower"], target_gap=1e-9)
+    assert near.status == TARGET and near.value == 0.999 * e["lower"] and near.nodes > 1
+    short = gain_relaxation_bound(prob, upper=e["upper"], target_gap=1e-9, max_nodes=4)
+    assert short.status == "node_limit" and short.value <= e["lower"] and short.gap > 1e-9
     root = gain_relaxation_bound(prob)  # no upper bound: the root only
     assert root.status == "root_only" and root.reason == "no upper bound: root only"
     assert root.value <= e["lower"] and root.nodes == 1 and root.gap != root.gap
