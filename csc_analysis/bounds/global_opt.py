@@ -370,9 +370,9 @@ def certify_p1(problem: P1Problem, *, gap: float = 1e-4, time_limit_s: float = 6
     if not np.any(prob.estimate[0]):  # the reduced model divides by |X^_0|_P^2
         if uses_theorem4(prob.stability):
             return _result(INFEASIBLE, prob, t0, tol, loss, lower=np.inf, solver=solver,
-                           solver_status="not run", reason="X^_0 = 0: Theorem 4's bound is "
-                           "0/0, which evaluate_designs counts as +inf for every gain: no "
-                           "gain meets P1c")
+                           solver_status="not run", reason="X^_0 = 0: Theorem 4's bound divides "
+                           "by |X^_0|_P^2 = 0, which evaluate_designs counts as +inf for "
+                           "every gain: no gain meets P1c")
         return _result(ERROR, prob, t0, tol, loss, solver=solver, solver_status="not run",
                        reason="X^_0 = 0: the reduced model is not defined (J = 0 for every "
                        "gain)")
