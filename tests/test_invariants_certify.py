@@ -244,12 +244,13 @@ def test_gain_ball_holds_every_feasible_gain(a, d_max):
 @pytest.mark.timeout(60)
 def test_a_zero_estimate_is_answered_not_crashed_on(loss):
     """X^_0 = 0 (initial state 0 in the middle of the quantizer's two cells on [-1, 3]):
-    J = 0 for every gain, and Theorem 4's bound is 0/0, which ``evaluate_designs`` counts
-    as +inf (no gain passes the verification). Found by the mutation run (the gain bound's
-    ``X^_0 = 0`` answer was unreachable): ``reduced_data`` divided by |X^_0|_P^2 = 0 and
-    both certificates raised ZeroDivisionError. Now: the gain bound answers 0 (a lower
-    bound of any J), ``certify_p1`` P1 infeasible (no solver), as the verification says;
-    ``mean_square`` (no P1c) an error with the reason."""
+    J = 0 for every gain, and Theorem 4's bound divides by |X^_0|_P^2 = 0, which
+    ``evaluate_designs`` counts as +inf (no gain passes the verification). Found by the
+    mutation run (the gain bound's ``X^_0 = 0`` answer was unreachable): ``reduced_data``
+    divided by |X^_0|_P^2 = 0 and both certificates raised ZeroDivisionError. Now: the
+    gain bound answers 0 (a lower bound of any J), ``certify_p1`` P1 infeasible (no
+    solver), as the verification says; ``mean_square`` (no P1c) an error with the
+    reason."""
     from csc_analysis.bounds.gain_branch import gain_relaxation_bound
 
     sc = scenario({**SCALAR, "control.initial_state": [0.0], "sensing.box_lower": [-1.0],
@@ -263,7 +264,7 @@ def test_a_zero_estimate_is_answered_not_crashed_on(loss):
     assert gb.status == "target" and gb.value == 0.0 and gb.reason == "X^_0 = 0: J = 0"
     assert (gb.nodes, gb.solves) == (0, 0) and gb.gap == 1.0 and gb.eps == gb.loss.eps_lower
     res = certify_p1(prob, cross_check=False)
-    assert res.status == INFEASIBLE and res.solver_status == "not run" and "0/0" in res.reason
+    assert res.status == INFEASIBLE and res.solver_status == "not run" and "divides" in res.reason
     ms = certify_p1(P1Problem.from_scenario(sc.with_overrides(
         {"control.stability": "mean_square"})), cross_check=False)
     assert ms.status == ERROR and "X^_0 = 0" in ms.reason
