@@ -782,6 +782,20 @@ def stored_fleets() -> dict:
     return json.loads(FLEET_DATA.read_text())
 
 
+def enumerate_grid(curves, w0: float) -> float:
+    """Least sum of the upper curves over every choice of one grid point per loop whose
+    bandwidths fit in ``w0`` (exhaustive; the discretised problem's exact optimum)."""
+    import itertools
+
+    n, g = curves.w.shape
+    best = np.inf
+    for ks in itertools.product(range(g), repeat=n):
+        idx = (np.arange(n), np.array(ks))
+        if curves.w[idx].sum() <= w0:
+            best = min(best, float(curves.hi[idx].sum()))
+    return best
+
+
 def fleet_optimum(scs, w0: float, start=None, grid: int = 24):
     """min sum_i V_i(W_i) over sum W_i = W_0 for 2 or 3 loops: a grid over the simplex,
     then a local search (bounded Brent for two loops, Nelder-Mead on (W_1, W_2) for three)

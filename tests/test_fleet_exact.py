@@ -16,11 +16,9 @@ Mutation tried: ``solve_fleet`` reporting ``lower = upper`` (gap 0, status optim
 
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
 import pytest
-from known_optima import least_need, stored_fleets
+from known_optima import enumerate_grid, least_need, stored_fleets
 
 from csc_analysis.fleet import SolveOptions, random_fleet, solve_fleet
 from csc_analysis.fleet import solve as fleet_solve
@@ -104,18 +102,6 @@ def test_least_need_where_the_critical_loss_binds():
     assert res.loss[0] < e["critical_loss"] and res.stable[0]
 
 
-def _enumerate(curves, w0):
-    """Least sum of the upper curves over every choice of one grid point per loop whose
-    bandwidths fit in w0 (exhaustive)."""
-    n, g = curves.w.shape
-    best = np.inf
-    for ks in itertools.product(range(g), repeat=n):
-        idx = (np.arange(n), np.array(ks))
-        if curves.w[idx].sum() <= w0:
-            best = min(best, float(curves.hi[idx].sum()))
-    return best
-
-
 @pytest.mark.timeout(90)
 def test_a_nonconvex_flag_forces_the_knapsack_path(monkeypatch):
     """The knapsack fallback inside ``solve_fleet``: every loop is reported non-convex (no
@@ -143,8 +129,8 @@ def test_a_nonconvex_flag_forces_the_knapsack_path(monkeypatch):
     w0 = f.total_bandwidth_hz
     assert np.sum(res.w) <= w0 * (1 + 1e-12)
     delta = w0 / ks["units"]
-    brute = _enumerate(res.curves, w0)
-    brute_less = _enumerate(res.curves, w0 - n * delta)
+    brute = enumerate_grid(res.curves, w0)
+    brute_less = enumerate_grid(res.curves, w0 - n * delta)
     assert brute <= ks["upper"] * (1 + 1e-12) and ks["upper"] <= brute_less * (1 + 1e-12)
     assert ks["lower"] <= e["optimum"] * (1 + REF_TOL)
     assert a.lower <= e["optimum"] * (1 + REF_TOL) <= a.upper * (1 + 2 * REF_TOL)
@@ -166,7 +152,7 @@ def test_knapsack_on_a_coarse_grid_against_enumeration():
     assert got is not None
     alloc, cost, upper, lower = got
     assert np.sum(alloc) <= 4.0 and upper == pytest.approx(np.sum(cost))
-    assert upper == _enumerate(curves, 4.0) == 10.0      # (3, 1): 4 + 6
+    assert upper == enumerate_grid(curves, 4.0) == 10.0      # (3, 1): 4 + 6
     prev = np.concatenate([np.zeros((2, 1)), w[:, :-1]], axis=1)
     step = min(lo[0, i] + lo[1, j] for i in range(4) for j in range(4)
                if prev[0, i] + prev[1, j] <= 4.0)

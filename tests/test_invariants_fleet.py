@@ -25,12 +25,12 @@ Hz), at W_0 = 100 Hz no loop fits.
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import time
 
 import numpy as np
 import pytest
 from known_optima import (
+    enumerate_grid,
     least_loss,
     loop_value,
     loss_aware_cost,
@@ -367,17 +367,6 @@ def test_identical_loops_where_every_response_sits_on_its_allocation():
     assert res.status == ("optimal" if a.gap <= opt.gap_tol else "bound") == "optimal"
 
 
-def _enumerate_grid(curves, w0):
-    """Least sum of the upper curves over one grid point per loop within w0 (exhaustive)."""
-    n, g = curves.w.shape
-    best = np.inf
-    for ks in itertools.product(range(g), repeat=n):
-        idx = (np.arange(n), np.array(ks))
-        if curves.w[idx].sum() <= w0:
-            best = min(best, float(curves.hi[idx].sum()))
-    return best
-
-
 def test_allocate_records_the_knapsack_it_ran():
     """Non-convex synthetic curves (random drops) with costs below 1: the knapsack runs,
     its pair is recorded as the knapsack itself computes it, its allocation is taken
@@ -394,7 +383,7 @@ def test_allocate_records_the_knapsack_it_ran():
     v = 1e-3 * (100 - np.cumsum(drops, axis=1))
     curves = Curves(w, v, v, w[:, 0], w[:, 0] * 0)
     w0 = float(np.sum(w[:, 3]))
-    brute = _enumerate_grid(curves, w0)
+    brute = enumerate_grid(curves, w0)
     dual = allocate(curves, w0, convex=np.zeros(n, bool), fallback=False)
     out = allocate(curves, w0, convex=np.zeros(n, bool), gap_tol=0.0, knapsack_units=20000)
     _, _, ku, kl = knapsack(curves, w0, units=20000)
